@@ -1,0 +1,143 @@
+"""What every scenario shares: argument types, the recording options, scene/sim options, and the
+summary printed by ``--json``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import rerun as rr
+
+from sim.camera import RESOLUTIONS, parse_resolution
+from sim.depth import XtionNoise
+from sim.scene import BoneConfig, SceneConfig
+from sim.simulation import SimConfig, TorqueSensorConfig
+
+DEFAULT_OUT_DIR = Path("out")
+
+
+class UsageError(ValueError):
+    """Bad command-line input: printed as one line, exit code 2."""
+
+
+def positive_float(unit: str):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not a number ({unit})") from None
+        if not (math.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"{text} {unit} must be a positive number")
+        return v
+
+    parse.__name__ = f"positive {unit}"
+    return parse
+
+
+def nonneg_float(unit: str):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not a number ({unit})") from None
+        if not (math.isfinite(v) and v >= 0):
+            raise argparse.ArgumentTypeError(f"{text} {unit} must be a number >= 0")
+        return v
+
+    return parse
+
+
+def resolution(text: str) -> tuple[int, int]:
+    try:
+        return parse_resolution(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def add_recording_args(parser: argparse.ArgumentParser) -> None:
+    """``--save/--spawn/--connect/--json`` (Rerun's script args plus ``--spawn``)."""
+    g = parser.add_argument_group("recording")
+    rr.script_add_args(g)
+    g.add_argument("--spawn", action="store_true", help="spawn a Rerun viewer and stream to it")
+    g.add_argument("--json", action="store_true",
+                   help="print the run's summary as one JSON line on stdout (nothing else)")
+
+
+def add_sim_args(parser: argparse.ArgumentParser, *, bone: bool = True) -> None:
+    g = parser.add_argument_group("simulation")
+    g.add_argument("--seed", type=int, default=0, help="seed for every random draw (default 0)")
+    g.add_argument("--physics-hz", type=positive_float("Hz"), default=500.0)
+    g.add_argument("--control-hz", type=positive_float("Hz"), default=100.0)
+    g.add_argument("--depth-hz", type=positive_float("Hz"), default=30.0)
+    g.add_argument("--resolution", type=resolution, default=(640, 480),
+                   help=f"depth mode: {', '.join(RESOLUTIONS)} (default 640x480)")
+    g.add_argument("--noise", choices=["none", "xtion"], default="xtion",
+                   help="depth noise model (default xtion)")
+    g.add_argument("--camera-distance-m", type=positive_float("m"), default=1.1,
+                   help="camera to bone centre in home, 1.0-1.2 m (default 1.1)")
+    if bone:
+        g.add_argument("--bone", type=Path, default=None,
+                       help="target mesh (STL/OBJ/PLY) instead of the knee phantom")
+        g.add_argument("--bone-units", choices=["m", "mm"], default=None,
+                       help="units of --bone (required with it)")
+
+
+def scene_config(args: argparse.Namespace, **overrides) -> SceneConfig:
+    bone = BoneConfig()
+    if getattr(args, "bone", None) is not None:
+        if args.bone_units is None:
+            raise UsageError(f"--bone {args.bone} needs --bone-units; allowed: m, mm")
+        bone = BoneConfig(path=args.bone, units=args.bone_units)
+    w, h = args.resolution
+    return SceneConfig(camera_distance_m=args.camera_distance_m, bone=bone,
+                       offscreen_size=(w, h), **overrides)
+
+
+def sim_config(args: argparse.Namespace, **overrides) -> SimConfig:
+    noise = XtionNoise(enabled=args.noise == "xtion")
+    kw = dict(physics_hz=args.physics_hz, control_hz=args.control_hz, depth_hz=args.depth_hz,
+              resolution=args.resolution, seed=args.seed, depth_noise=noise,
+              torque_sensor=TorqueSensorConfig())
+    kw.update(overrides)
+    return SimConfig(**kw)
+
+
+def recording_target(args: argparse.Namespace, scenario: str) -> dict:
+    """Where the recording goes. Headless runs (no --spawn/--connect) save by default."""
+    if getattr(args, "stdout", False):
+        raise UsageError("--stdout is not supported: stdout carries the --json summary; "
+                         "use --save PATH.rrd")
+    save = Path(args.save) if args.save else None
+    connect = args.url if args.connect or args.url else None
+    if args.connect and not args.url:
+        connect = "rerun+http://127.0.0.1:9876/proxy"
+    if save is None and not args.spawn and connect is None:
+        save = DEFAULT_OUT_DIR / f"{scenario}.rrd"
+    if save is not None:
+        if save.suffix != ".rrd":
+            raise UsageError(f"--save {save}: the file must end in .rrd")
+        save.parent.mkdir(parents=True, exist_ok=True)
+    return {"save_path": save, "spawn": args.spawn, "connect": connect}
+
+
+def emit_summary(summary: dict, as_json: bool) -> None:
+    """``--json``: one line of JSON on stdout. Otherwise a readable table on stdout."""
+    if as_json:
+        sys.stdout.write(json.dumps(summary, default=_jsonable, allow_nan=False) + "\n")
+        return
+    width = max(len(k) for k in summary)
+    for k, v in summary.items():
+        if isinstance(v, float):
+            v = f"{v:.4g}"
+        print(f"{k:<{width}}  {v}")
+
+
+def _jsonable(x):
+    if hasattr(x, "tolist"):
+        return x.tolist()
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(f"cannot serialise {type(x).__name__}")

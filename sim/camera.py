@@ -1,0 +1,113 @@
+"""Offscreen depth (and ground-truth segmentation) rendering of a MuJoCo camera."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from sim.depth import Intrinsics, NoiseModel, XtionNoise, backproject
+from sim.gl import INSTALL_HINT, RenderBackendError, require_rendering
+
+RESOLUTIONS = {"640x480": (640, 480), "320x240": (320, 240)}
+
+
+def parse_resolution(text: str) -> tuple[int, int]:
+    """'640x480' → (640, 480); only the Xtion's modes are allowed."""
+    if text not in RESOLUTIONS:
+        raise ValueError(f"unknown resolution '{text}'; allowed: {', '.join(RESOLUTIONS)}")
+    return RESOLUTIONS[text]
+
+
+@dataclass(frozen=True)
+class DepthFrame:
+    """One depth image as the sensor driver delivers it (no ground truth inside)."""
+
+    time_s: float
+    depth_m: np.ndarray  # (H, W) float32 planar depth [m], 0 = invalid
+    intrinsics: Intrinsics
+    rays: np.ndarray  # (H, W, 3) float32, shared, read-only
+
+    def points_cam(self) -> np.ndarray:
+        """(N, 3) valid points in the camera frame C [m]."""
+        return backproject(self.depth_m, self.rays)
+
+    def points_organized(self) -> np.ndarray:
+        """(H, W, 3) points in C [m], NaN where invalid."""
+        return backproject(self.depth_m, self.rays, organized=True)
+
+
+class DepthCamera:
+    """Renders planar depth from a named camera of a compiled model.
+
+    ``noise`` defaults to the Xtion model; pass ``XtionNoise(enabled=False)`` for clean depth
+    (range gating 0.8–3.5 m still applies unless the range is widened).
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        camera: str,
+        width: int,
+        height: int,
+        noise: XtionNoise | None = None,
+        seed: int = 0,
+    ) -> None:
+        require_rendering()
+        cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+        if cam_id < 0:
+            raise ValueError(f"unknown camera '{camera}' in model")
+        self.model = model
+        self.camera = camera
+        self.camera_id = cam_id
+        self.intrinsics = Intrinsics.from_fovy(float(model.cam_fovy[cam_id]), width, height)
+        self.rays = self.intrinsics.pixel_rays()
+        self.rays.setflags(write=False)
+        self.noise = NoiseModel(noise if noise is not None else XtionNoise(), seed=seed)
+        try:
+            self._renderer = mujoco.Renderer(model, height=height, width=width)
+        except Exception as err:  # the GL stack raises many different types
+            raise RenderBackendError(
+                f"cannot create an offscreen renderer ({type(err).__name__}: "
+                f"{str(err).splitlines()[0] if str(err) else ''}); {INSTALL_HINT}"
+            ) from err
+        self._renderer.enable_depth_rendering()
+        self._seg_renderer: mujoco.Renderer | None = None
+
+    @property
+    def width(self) -> int:
+        return self.intrinsics.width
+
+    @property
+    def height(self) -> int:
+        return self.intrinsics.height
+
+    def render_clean(self, data: mujoco.MjData) -> np.ndarray:
+        """Noise-free planar depth [m] straight from the z-buffer (0 beyond the far plane)."""
+        self._renderer.update_scene(data, camera=self.camera_id)
+        depth = self._renderer.render()
+        far = self.model.vis.map.zfar * self.model.stat.extent
+        depth[depth >= far * 0.999] = 0.0
+        return depth
+
+    def render(self, data: mujoco.MjData) -> DepthFrame:
+        """A sensor frame: clean render, then the noise and validity model."""
+        depth = self.noise.apply(self.render_clean(data), self.intrinsics)
+        return DepthFrame(float(data.time), depth, self.intrinsics, self.rays)
+
+    def render_segmentation(self, data: mujoco.MjData) -> np.ndarray:
+        """(H, W) int32 geom id per pixel, −1 for background. Ground truth: metrics only."""
+        if self._seg_renderer is None:
+            self._seg_renderer = mujoco.Renderer(self.model, height=self.height, width=self.width)
+            self._seg_renderer.enable_segmentation_rendering()
+        self._seg_renderer.update_scene(data, camera=self.camera_id)
+        seg = self._seg_renderer.render()
+        ids = seg[..., 0].copy()
+        ids[seg[..., 1] != int(mujoco.mjtObj.mjOBJ_GEOM)] = -1
+        return ids
+
+    def close(self) -> None:
+        self._renderer.close()
+        if self._seg_renderer is not None:
+            self._seg_renderer.close()

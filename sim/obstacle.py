@@ -1,0 +1,162 @@
+"""The scripted obstacle: the LWR4+ end-effector follows a Cartesian straight line.
+
+The joint trajectory is planned once, up front, with mink (differential IK with joint and velocity
+limits) at the control rate, like the lab's "planned trajectory" for the second arm (paper §3).
+At run time :class:`LineFollower` feeds it to the LWR4+ servos with a velocity feed-forward that
+cancels the position servo's ramp lag (e = k_v/k_p · q̇).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mink
+import mujoco
+import numpy as np
+from dm_control import mjcf
+
+from sim.robots import LWR4
+from sim.scene import LWR4_PREFIX, SceneConfig
+
+
+@dataclass(frozen=True)
+class LineMotion:
+    """Straight-line motion of the obstacle tip in world [m], at ``speed_mps``.
+
+    The tip waits ``start_delay_s`` at ``start_world_m``, travels to ``end_world_m``, and with
+    ``ping_pong`` travels back and forth until the run ends.
+    """
+
+    start_world_m: tuple[float, float, float]
+    end_world_m: tuple[float, float, float]
+    speed_mps: float
+    start_delay_s: float = 0.5
+    ping_pong: bool = False
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.speed_mps) and 0 < self.speed_mps <= 1.0):
+            raise ValueError(f"obstacle speed {self.speed_mps} m/s is outside the allowed (0, 1]")
+        if self.length_m < 1e-3:
+            raise ValueError("obstacle line must be at least 1 mm long")
+        if not (math.isfinite(self.start_delay_s) and self.start_delay_s >= 0):
+            raise ValueError(f"start delay {self.start_delay_s} s must be >= 0")
+
+    @property
+    def length_m(self) -> float:
+        return float(np.linalg.norm(np.subtract(self.end_world_m, self.start_world_m)))
+
+    @property
+    def travel_s(self) -> float:
+        return self.length_m / self.speed_mps
+
+    def position(self, t_s: float) -> np.ndarray:
+        """Where the tip should be at time t [s]."""
+        a, b = np.asarray(self.start_world_m), np.asarray(self.end_world_m)
+        s = max(0.0, t_s - self.start_delay_s) / self.travel_s
+        if self.ping_pong:
+            s = s % 2.0
+            s = s if s <= 1.0 else 2.0 - s
+        return a + min(s, 1.0) * (b - a)
+
+    def distance_to_line_m(self, p: np.ndarray) -> float:
+        a, b = np.asarray(self.start_world_m), np.asarray(self.end_world_m)
+        d = (b - a) / np.linalg.norm(b - a)
+        r = np.asarray(p) - a
+        return float(np.linalg.norm(r - (r @ d) * d))
+
+
+def crossing_line(target_world_m: np.ndarray, camera_world_m: np.ndarray, height_m: float,
+                  offset_m: float = 0.0, half_length_m: float = 0.30,
+                  direction_world: tuple[float, float, float] = (0.0, 1.0, 0.0)
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """A line crossing the line of sight ``height_m`` from the target, ``offset_m`` away from it at
+    its closest, along ``direction_world`` made perpendicular to the line of sight."""
+    a = np.asarray(camera_world_m) - np.asarray(target_world_m)
+    a_hat = a / np.linalg.norm(a)
+    d = np.asarray(direction_world, dtype=float)
+    d = d - (d @ a_hat) * a_hat
+    d /= np.linalg.norm(d)
+    side = np.cross(a_hat, d)
+    centre = np.asarray(target_world_m) + height_m * a_hat + offset_m * side
+    return centre - half_length_m * d, centre + half_length_m * d
+
+
+def _lwr_model(scene_cfg: SceneConfig) -> mujoco.MjModel:
+    root = mjcf.RootElement(model="lwr4_planner")
+    frame = root.worldbody.attach(mjcf.from_path(str(LWR4.asset_path)))
+    frame.pos = list(scene_cfg.lwr4_base_xyz_m)
+    h = math.radians(scene_cfg.lwr4_base_yaw_deg) / 2
+    frame.quat = [math.cos(h), 0, 0, math.sin(h)]
+    return mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
+
+
+def plan_line(motion: LineMotion, scene_cfg: SceneConfig, duration_s: float, dt_s: float,
+              q_home: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """Joint trajectory (K, 7) [rad] sampled every ``dt_s`` for ``duration_s``, and the worst tip
+    deviation from the commanded line point in the plan [m]."""
+    model = _lwr_model(scene_cfg)
+    cfg = mink.Configuration(model)
+    q0 = np.asarray(q_home if q_home is not None else LWR4.home_qpos_rad, dtype=float)
+    cfg.update(q0)
+    tip = f"{LWR4_PREFIX}/ee"
+    frame = mink.FrameTask(tip, "site", position_cost=1.0, orientation_cost=0.05, lm_damping=1e-3)
+    posture = mink.PostureTask(model, cost=1e-3)
+    posture.set_target(q0)
+    speeds = {f"{LWR4_PREFIX}/{n}": v for n, v in zip(LWR4.joint_names, LWR4.max_speed_rad_s)}
+    limits = [mink.ConfigurationLimit(model), mink.VelocityLimit(model, speeds)]
+    # Hold the tip pointing down (toward the table) — any fixed orientation would do.
+    R_down = mink.SO3.from_matrix(np.diag([1.0, -1.0, -1.0]))
+
+    def solve_to(p: np.ndarray, iters: int, dt: float) -> None:
+        frame.set_target(mink.SE3.from_rotation_and_translation(R_down, p))
+        for _ in range(iters):
+            v = mink.solve_ik(cfg, [frame, posture], dt, "daqp", damping=1e-6, limits=limits)
+            cfg.integrate_inplace(v, dt)
+
+    solve_to(motion.position(0.0), 400, 0.05)  # settle onto the line start from home
+    n = int(round(duration_s / dt_s)) + 1
+    traj = np.empty((n, model.nq))
+    worst = 0.0
+    for k in range(n):
+        p = motion.position(k * dt_s)
+        solve_to(p, 2, dt_s)
+        traj[k] = cfg.q
+        worst = max(worst, float(np.linalg.norm(cfg.get_transform_frame_to_world(tip, "site")
+                                                .translation() - p)))
+    return traj, worst
+
+
+class LineFollower:
+    """Agent that drives the LWR4+ along a planned line (see :func:`plan_line`)."""
+
+    def __init__(self, sim, motion: LineMotion, duration_s: float) -> None:
+        self.motion = motion
+        self.dt_s = sim.config.control_dt_s
+        self.trajectory, self.plan_error_m = plan_line(
+            motion, sim.scene.config, duration_s + 2 * self.dt_s, self.dt_s)
+        arm = sim.arms["lwr4"]
+        m = sim.model
+        kp = m.actuator_gainprm[arm.actuator_ids, 0]
+        kv = -m.actuator_biasprm[arm.actuator_ids, 2]
+        self._lead_s = kv / kp  # ramp lag of a PD position servo
+        # Start the run with the arm already at the line start.
+        sim.data.qpos[arm.qpos_adr] = self.trajectory[0]
+        sim.data.ctrl[arm.actuator_ids] = self.trajectory[0]
+        arm.target_q = self.trajectory[0].copy()
+        mujoco.mj_forward(m, sim.data)
+
+    def reference(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(q, q̇) of the plan at time t, linearly interpolated."""
+        x = t_s / self.dt_s
+        k = int(min(max(math.floor(x), 0), len(self.trajectory) - 2))
+        f = min(max(x - k, 0.0), 1.0)
+        q = (1 - f) * self.trajectory[k] + f * self.trajectory[k + 1]
+        qd = (self.trajectory[k + 1] - self.trajectory[k]) / self.dt_s
+        return q, qd
+
+    def apply(self, sim) -> None:
+        q, qd = self.reference(sim.time_s + self.dt_s)
+        arm = sim.arms["lwr4"]
+        arm.target_q = q  # the plan already respects the limits and speeds
+        sim.data.ctrl[arm.actuator_ids] = q + self._lead_s * qd

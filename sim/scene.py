@@ -1,0 +1,306 @@
+"""Compose the two-arm lab with dm_control PyMJCF and solve the ``home`` keyframe.
+
+World ``W`` is z-up with the iiwa base at the origin (on a 0.80 m pedestal/cart, so the floor is at
+z = −0.80 m). The operating table stands in front of the iiwa (+x), the knee lies on it supine, and
+the LWR4+ stands across the table facing the iiwa. ``home`` is solved here, not hand-tuned: the
+iiwa joint angles that put the camera ``camera_distance_m`` from the bone centre, looking straight
+at it from ``view_tilt_deg`` off vertical (tilted toward the iiwa).
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from dm_control import mjcf
+
+from sim.meshes import TriMesh, load_mesh, write_stl
+from sim.robots import ASSETS_DIR, IIWA14, LWR4, ArmSpec
+
+IIWA_PREFIX = "iiwa14"
+LWR4_PREFIX = "lwr4"
+CAMERA_NAME = "iiwa14/xtion/depth"
+BONE_BODY = "bone"
+PHANTOM_DIR = ASSETS_DIR / "knee"
+PHANTOM_PARTS = {"femur": PHANTOM_DIR / "femur.stl", "tibia": PHANTOM_DIR / "tibia.stl"}
+FLOOR_Z_M = -0.80  # iiwa on a 0.80 m cart; chosen so the table top (0.78 m) is just below the base
+
+
+@dataclass(frozen=True)
+class BoneConfig:
+    """The target bone. ``path=None`` is the generated knee phantom (``parts`` picks femur/tibia)."""
+
+    path: Path | None = None
+    units: str = "m"
+    parts: tuple[str, ...] = ("femur", "tibia")
+
+    def __post_init__(self) -> None:
+        if self.path is None:
+            bad = [p for p in self.parts if p not in PHANTOM_PARTS]
+            if bad or not self.parts:
+                raise ValueError(
+                    f"unknown phantom part '{bad[0] if bad else ''}'; allowed: femur, tibia"
+                )
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Placement of everything in the lab [m, deg]. Defaults reproduce DESIGN.md §4's lab."""
+
+    camera_distance_m: float = 1.1
+    view_tilt_deg: float = 30.0
+    table_x_m: float = 0.75
+    bone_yaw_deg: float = 0.0
+    bone_offset_m: tuple[float, float] = (0.0, 0.0)  # (x, y) on the table top from its centre
+    bone: BoneConfig = field(default_factory=BoneConfig)
+    with_lwr4: bool = True
+    lwr4_base_xyz_m: tuple[float, float, float] = (1.40, 0.0, -0.10)
+    lwr4_base_yaw_deg: float = 180.0  # facing the iiwa across the table
+    obstacle_sphere_radius_m: float = 0.0  # > 0 adds a mocap sphere (paper-sim robot mode)
+    offscreen_size: tuple[int, int] = (640, 480)
+    timestep_s: float = 0.002
+
+    def __post_init__(self) -> None:
+        if not 1.0 <= self.camera_distance_m <= 1.2:
+            raise ValueError(
+                f"camera distance {self.camera_distance_m} m is outside the allowed 1.0-1.2 m"
+            )
+        if not 0.0 <= self.view_tilt_deg <= 60.0:
+            raise ValueError(f"view tilt {self.view_tilt_deg} deg is outside 0-60 deg")
+        if not (math.isfinite(self.timestep_s) and self.timestep_s > 0):
+            raise ValueError(f"timestep {self.timestep_s} s must be a positive number")
+
+
+@dataclass
+class Scene:
+    """A compiled scene plus what the simulator needs to know about it."""
+
+    config: SceneConfig
+    mjcf_root: mjcf.RootElement
+    model: mujoco.MjModel
+    arms: dict[str, ArmSpec]
+    bone_mesh: TriMesh  # in the bone body frame [m]
+    bone_centre_local_m: np.ndarray  # target point in the bone frame (AABB centre)
+    home_qpos: np.ndarray
+    target_world_m: np.ndarray
+
+
+def load_bone_mesh(cfg: BoneConfig) -> TriMesh:
+    """The target as one mesh in its own (file) frame [m]."""
+    if cfg.path is not None:
+        return load_mesh(Path(cfg.path), cfg.units)
+    meshes = [load_mesh(PHANTOM_PARTS[p], "m") for p in cfg.parts]
+    verts, faces, n = [], [], 0
+    for m in meshes:
+        verts.append(m.vertices_m)
+        faces.append(m.faces + n)
+        n += len(m.vertices_m)
+    return TriMesh(np.vstack(verts), np.vstack(faces).astype(np.int32), "+".join(cfg.parts))
+
+
+def _stl_asset(mesh: TriMesh) -> mjcf.Asset:
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "m.stl"
+        write_stl(mesh, path)
+        return mjcf.Asset(path.read_bytes(), ".stl")
+
+
+def _bone_parts(cfg: BoneConfig) -> list[tuple[str, TriMesh]]:
+    if cfg.path is not None:
+        return [("bone", load_mesh(Path(cfg.path), cfg.units))]
+    return [(p, load_mesh(PHANTOM_PARTS[p], "m")) for p in cfg.parts]
+
+
+def _quat_z(yaw_deg: float) -> list[float]:
+    h = math.radians(yaw_deg) / 2
+    return [math.cos(h), 0.0, 0.0, math.sin(h)]
+
+
+def _bone_rotation(yaw_deg: float) -> np.ndarray:
+    """R_world_bone for a supine right knee: anterior (+x_bone) up, superior (+z_bone) toward +y
+    of the table, then ``yaw_deg`` about the world vertical."""
+    R0 = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # columns: x_b, y_b, z_b
+    c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+    Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    return Rz @ R0
+
+
+def _R_to_quat(R: np.ndarray) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, R.reshape(-1))
+    return q
+
+
+def compose(cfg: SceneConfig) -> tuple[mjcf.RootElement, TriMesh, np.ndarray, np.ndarray]:
+    """Build the PyMJCF tree. Returns (root, bone mesh, bone centre in bone frame, bone pose)."""
+    root = mjcf.RootElement(model="regassist_lab")
+    root.compiler.angle = "radian"
+    root.option.timestep = cfg.timestep_s
+    root.option.integrator = "implicitfast"
+    root.option.cone = "elliptic"
+    w, h = cfg.offscreen_size
+    getattr(root.visual, "global").offwidth = max(w, 640)
+    getattr(root.visual, "global").offheight = max(h, 480)
+    # Depth precision: near = znear*extent = 0.05 m, far = zfar*extent = 8 m (extent fixed to 2 m)
+    root.statistic.extent = 2.0
+    root.statistic.center = [0.5, 0.0, 0.2]
+    root.visual.map.znear = 0.025
+    root.visual.map.zfar = 4.0
+    # Spheres/capsules are drawn tessellated; 28 slices (the default) put facets up to 3 mm inside
+    # a 0.15 m sphere, so use finer tessellation for honest depth.
+    root.visual.quality.numslices = 128
+    root.visual.quality.numstacks = 64
+    root.visual.quality.shadowsize = 0  # colour renders stay cheap; depth does not need shadows
+    root.asset.add("texture", name="grid", type="2d", builtin="checker", width=256, height=256,
+                   rgb1=[0.32, 0.34, 0.36], rgb2=[0.28, 0.30, 0.32])
+    root.asset.add("material", name="floor", texture="grid", texrepeat=[6, 6])
+    root.asset.add("material", name="bone", rgba=[0.89, 0.85, 0.74, 1.0], specular=0.2)
+    wb = root.worldbody
+    wb.add("light", name="top", pos=[0.6, 0, 2.5], dir=[0, 0, -1], directional=True,
+           castshadow=False)
+    wb.add("geom", name="floor", type="plane", size=[3, 3, 0.1], pos=[0, 0, FLOOR_Z_M],
+           material="floor", contype=1, conaffinity=1)
+    # Cart the iiwa stands on (its top is the iiwa base, z = 0).
+    wb.add("geom", name="iiwa_cart", type="box", size=[0.2, 0.2, -FLOOR_Z_M / 2],
+           pos=[-0.05, 0, FLOOR_Z_M / 2], rgba=[0.55, 0.57, 0.6, 1], contype=1, conaffinity=1)
+
+    iiwa = mjcf.from_path(str(IIWA14.asset_path))
+    xtion = mjcf.from_path(str(ASSETS_DIR / "xtion" / "xtion.xml"))
+    iiwa.find("site", "flange").attach(xtion)
+    wb.attach(iiwa)
+
+    table = mjcf.from_path(str(ASSETS_DIR / "table" / "table.xml"))
+    table_frame = wb.attach(table)
+    table_frame.pos = [cfg.table_x_m, 0.0, FLOOR_Z_M]
+    top_z = FLOOR_Z_M + _table_top_height(table)
+
+    bone_mesh = load_bone_mesh(cfg.bone)
+    lo, hi = bone_mesh.vertices_m.min(axis=0), bone_mesh.vertices_m.max(axis=0)
+    centre_local = 0.5 * (lo + hi)
+    R_wb = _bone_rotation(cfg.bone_yaw_deg)
+    # Rest the bone on the table: lowest rotated vertex 1 mm above the top.
+    rotated = (bone_mesh.vertices_m - centre_local) @ R_wb.T
+    centre_world = np.array([cfg.table_x_m + cfg.bone_offset_m[0], cfg.bone_offset_m[1],
+                             top_z + 0.001 - rotated[:, 2].min()])
+    p_wb = centre_world - R_wb @ centre_local
+    bone = wb.add("body", name=BONE_BODY, mocap=True, pos=p_wb.tolist(),
+                  quat=_R_to_quat(R_wb).tolist())
+    for name, part in _bone_parts(cfg.bone):
+        root.asset.add("mesh", name=f"{name}_mesh", file=_stl_asset(part))
+        bone.add("geom", name=name, type="mesh", mesh=f"{name}_mesh", material="bone",
+                 contype=1, conaffinity=1, group=1)
+
+    if cfg.with_lwr4:
+        lwr = mjcf.from_path(str(LWR4.asset_path))
+        wb.add("geom", name="lwr4_cart", type="box", size=[0.15, 0.15, (cfg.lwr4_base_xyz_m[2]
+               - FLOOR_Z_M) / 2], pos=[cfg.lwr4_base_xyz_m[0], cfg.lwr4_base_xyz_m[1],
+               (cfg.lwr4_base_xyz_m[2] + FLOOR_Z_M) / 2], rgba=[0.55, 0.57, 0.6, 1])
+        frame = wb.attach(lwr)
+        frame.pos = list(cfg.lwr4_base_xyz_m)
+        frame.quat = _quat_z(cfg.lwr4_base_yaw_deg)
+    if cfg.obstacle_sphere_radius_m > 0:
+        obs = wb.add("body", name="obstacle", mocap=True, pos=[0, 0, -0.5])
+        obs.add("geom", name="obstacle", type="sphere", size=[cfg.obstacle_sphere_radius_m],
+                rgba=[0.9, 0.2, 0.2, 1], contype=0, conaffinity=0)
+    return root, bone_mesh, centre_local, centre_world
+
+
+def _table_top_height(table: mjcf.RootElement) -> float:
+    site = table.find("site", "bone_mount")
+    return float(site.pos[2])
+
+
+def _camera_target_pose(target: np.ndarray, distance_m: float, tilt_deg: float) -> np.ndarray:
+    """R_world_cam columns and position for a camera looking at ``target`` (image up = +y)."""
+    t = math.radians(tilt_deg)
+    u = np.array([-math.sin(t), 0.0, math.cos(t)])  # target → camera
+    z_c = u
+    x_c = np.cross([0.0, 1.0, 0.0], z_c)
+    x_c /= np.linalg.norm(x_c)
+    y_c = np.cross(z_c, x_c)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x_c, y_c, z_c])
+    T[:3, 3] = target + distance_m * u
+    return T
+
+
+def solve_home(model: mujoco.MjModel, target_world: np.ndarray, cfg: SceneConfig) -> np.ndarray:
+    """Damped least-squares IK for the iiwa so the camera sits at the desired pose.
+
+    Starts from the iiwa's own ``home`` and pulls the redundant DOF toward it in the null space.
+    Raises if the pose is not reached within 0.1 mm / 0.01°.
+    """
+    data = mujoco.MjData(model)
+    key = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, f"{IIWA_PREFIX}/home")
+    if key >= 0:
+        mujoco.mj_resetDataKeyframe(model, data, key)
+    else:
+        mujoco.mj_resetData(model, data)
+    cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA_NAME)
+    body = int(model.cam_bodyid[cam])
+    jids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{IIWA_PREFIX}/{j}")
+            for j in IIWA14.joint_names]
+    qadr = np.array([model.jnt_qposadr[j] for j in jids])
+    dadr = np.array([model.jnt_dofadr[j] for j in jids])
+    lim = np.array(IIWA14.joint_limits_rad)
+    q_nom = np.array(IIWA14.home_qpos_rad)
+    T_des = _camera_target_pose(target_world, cfg.camera_distance_m, cfg.view_tilt_deg)
+    jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+    err = np.inf
+    for _ in range(500):
+        mujoco.mj_kinematics(model, data)
+        p = data.cam_xpos[cam]
+        R = data.cam_xmat[cam].reshape(3, 3)
+        e_p = T_des[:3, 3] - p
+        e_r = 0.5 * sum(np.cross(R[:, i], T_des[:3, i]) for i in range(3))
+        err = max(np.linalg.norm(e_p) / 1e-4, np.linalg.norm(e_r) / math.radians(0.01))
+        if err < 1.0:
+            break
+        mujoco.mj_jac(model, data, jacp, jacr, p, body)
+        J = np.vstack([jacp[:, dadr], jacr[:, dadr]])
+        e = np.concatenate([e_p, e_r])
+        JJt = J @ J.T + 1e-4 * np.eye(6)
+        J_pinv = J.T @ np.linalg.solve(JJt, np.eye(6))
+        dq = J_pinv @ e + (np.eye(7) - J_pinv @ J) @ (0.1 * (q_nom - data.qpos[qadr]))
+        data.qpos[qadr] = np.clip(data.qpos[qadr] + dq, lim[:, 0] + 0.05, lim[:, 1] - 0.05)
+    if err >= 1.0:
+        raise ValueError(
+            f"camera cannot reach {cfg.camera_distance_m} m from the bone at tilt "
+            f"{cfg.view_tilt_deg} deg (IK residual {err:.1f}x tolerance); move the table"
+        )
+    return data.qpos[qadr].copy()
+
+
+def build_scene(cfg: SceneConfig | None = None) -> Scene:
+    """Compose, compile, and add a scene-level ``home`` keyframe."""
+    cfg = cfg or SceneConfig()
+    root, bone_mesh, centre_local, centre_world = compose(cfg)
+    physics_model = _compile(root)
+    q_iiwa = solve_home(physics_model, centre_world, cfg)
+    qpos = np.zeros(physics_model.nq)
+    ctrl = np.zeros(physics_model.nu)
+    for arm, q in ((IIWA14, q_iiwa), (LWR4, np.array(LWR4.home_qpos_rad))):
+        prefix = IIWA_PREFIX if arm is IIWA14 else LWR4_PREFIX
+        if arm is LWR4 and not cfg.with_lwr4:
+            continue
+        for j, name in enumerate(arm.joint_names):
+            jid = mujoco.mj_name2id(physics_model, mujoco.mjtObj.mjOBJ_JOINT, f"{prefix}/{name}")
+            qpos[physics_model.jnt_qposadr[jid]] = q[j]
+            act = mujoco.mj_name2id(physics_model, mujoco.mjtObj.mjOBJ_ACTUATOR,
+                                    f"{prefix}/actuator{j + 1}")
+            ctrl[act] = q[j]
+    root.keyframe.add("key", name="home", qpos=qpos.tolist(), ctrl=ctrl.tolist())
+    model = _compile(root)
+    arms = {"iiwa": IIWA14}
+    if cfg.with_lwr4:
+        arms["lwr4"] = LWR4
+    return Scene(cfg, root, model, arms, bone_mesh, centre_local, q_iiwa, centre_world)
+
+
+def _compile(root: mjcf.RootElement) -> mujoco.MjModel:
+    xml = root.to_xml_string()
+    return mujoco.MjModel.from_xml_string(xml, root.get_assets())
