@@ -9,7 +9,8 @@ Conventions (DESIGN.md §3):
 
 A planner returns the camera's angular velocity about the target, ``omega_a * k_a`` with the
 component along ``a_hat`` removed and *not* renormalised ([rad/s], shape (3,)), or zeros when no
-obstacle is inside the cone.  Only the perpendicular part moves the camera point on its sphere.
+obstacle is inside the cone (then ``b`` and ``k_b`` are neither used nor validated, so a caller
+without an obstacle may pass anything).  Only the perpendicular part moves the camera point.
 
 Documented deterministic choices (not specified by the paper):
 - Head-on (fast obstacle whose ``k_b`` is parallel to ``n_hat`` within ``PARALLEL_TOL``, so the
@@ -256,8 +257,7 @@ def static_planner(
     in_cone: bool,
     omega_a_rad_s: float = CAMERA_SPEED_RAD_S,
 ) -> np.ndarray:
-    """Baseline: the camera never moves (inputs are still validated)."""
-    _validate_inputs(a, b, omega_b_rad_s, k_b, omega_a_rad_s)
+    """Baseline: the camera never moves (the inputs are ignored)."""
     return np.zeros(3)
 
 
@@ -270,10 +270,10 @@ def paper_planner(
     in_cone: bool,
     omega_a_rad_s: float = CAMERA_SPEED_RAD_S,
 ) -> np.ndarray:
-    """Paper eq. 1-2 escape while ``in_cone``; zeros otherwise."""
-    k_a = paper_escape_axis(a, b, omega_b_rad_s, k_b, omega_a_rad_s)
+    """Paper eq. 1-2 escape while ``in_cone``; zeros (inputs unused) otherwise."""
     if not in_cone:
         return np.zeros(3)
+    k_a = paper_escape_axis(a, b, omega_b_rad_s, k_b, omega_a_rad_s)
     return _camera_omega(_as_vec3(a, "a"), k_a, float(omega_a_rad_s))
 
 
@@ -286,10 +286,10 @@ def greedy_planner(
     in_cone: bool,
     omega_a_rad_s: float = CAMERA_SPEED_RAD_S,
 ) -> np.ndarray:
-    """Steepest-descent escape (``k_a = n_hat``) while ``in_cone``; zeros otherwise."""
-    k_a = greedy_escape_axis(a, b, omega_b_rad_s, k_b, omega_a_rad_s)
+    """Steepest-descent escape (k_a = n_hat) while ``in_cone``; zeros (inputs unused) otherwise."""
     if not in_cone:
         return np.zeros(3)
+    k_a = greedy_escape_axis(a, b, omega_b_rad_s, k_b, omega_a_rad_s)
     return _camera_omega(_as_vec3(a, "a"), k_a, float(omega_a_rad_s))
 
 

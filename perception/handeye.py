@@ -17,17 +17,20 @@ same motion seen by the camera. Splitting rotation and translation::
     R_A R_X = R_X R_B                    (rotation; so log(R_A) = R_X log(R_B))
     (R_A - I) t_X = R_X t_B - t_A        (translation, linear in t_X once R_X is known)
 
-(textbook treatment: Siciliano, Sciavicco, Villani, Oriolo, "Robotics: Modelling, Planning and
-Control", Springer 2009, the reference the paper cites for this step.)
+(The paper adopts "a calibration method (Sciavicco & Siciliano, 2012)" for this step, i.e.
+L. Sciavicco and B. Siciliano, "Modelling and Control of Robot Manipulators", Springer 2012;
+the two solvers below are the standard closed-form solutions of AX = XB.)
 
 Pairs. Every pair i < j is used (N(N-1)/2 pairs), not only consecutive ones: the result then does
 not depend on the order the poses were taken in and each pose's noise is averaged over N-1
-equations (measured on 12 noisy synthetic poses, see tests/test_handeye.py). A pair whose flange
-rotation is below ``min_pair_rotation_deg`` (default 2 deg, as specified for this module) is
-dropped: its rotation axis is dominated by noise and it carries no rotation information, and its
-(R_A - I) is nearly zero so it barely constrains t_X either. A pair whose rotation is above
-``MAX_PAIR_ROTATION_DEG`` is dropped too: at 180 deg the log map's axis sign is ambiguous, so
-noise can flip log(R_B) against log(R_A) and the pair would pull the estimate the wrong way.
+equations. Measured on 300 synthetic 12-pose sets (0.5 mm / 0.2 deg RMS registration noise per
+pose, views as in tests/test_handeye.py): all pairs gave mean errors of 1.09 mm / 0.068 deg,
+consecutive pairs 1.38 mm / 0.083 deg. A pair whose flange rotation is below
+``min_pair_rotation_deg`` (default 2 deg, as specified for this module) is dropped: its rotation
+axis is dominated by noise and it carries no rotation information, and its (R_A - I) is nearly
+zero so it barely constrains t_X either. A pair whose rotation is above ``MAX_PAIR_ROTATION_DEG``
+is dropped too: at 180 deg the log map's axis sign is ambiguous, so noise can flip log(R_B)
+against log(R_A) and the pair would pull the estimate the wrong way.
 
 Observability. The rotation is determined only if the rotation axes of the kept pairs span at
 least two directions. This is checked on M = sum_k beta_k alpha_k^T (alpha = log R_A,
@@ -45,7 +48,9 @@ Methods.
 - ``tsai_lenz``: R. Y. Tsai and R. K. Lenz, "A new technique for fully autonomous and efficient
   3D robotics hand/eye calibration", IEEE Trans. Robotics and Automation 5(3), 1989. With
   P = 2 sin(theta / 2) n for each rotation, skew(P_A + P_B) p' = P_B - P_A is solved by least
-  squares for p' = tan(theta_X / 2) n_X. It degrades as theta_X approaches 180 deg (tan -> inf).
+  squares for p' = tan(theta_X / 2) n_X. It degrades as theta_X approaches 180 deg (tan -> inf):
+  measured 0.33 deg error against Park-Martin's 0.13 deg on a noisy pose set whose X turns by
+  180.0 deg (tests/test_handeye.py, seed 117); elsewhere the two agree closely.
 Both share the pair selection, the observability check and the translation step.
 """
 
@@ -88,11 +93,14 @@ DEFAULT_MIN_PAIR_ROTATION_DEG = 2.0
 # deg, see module doc). 2 deg below 180 is 10x the 0.2 deg per-pose registration noise the tests
 # use, so a noisy B cannot cross 180 deg while A stays below this bound. Chosen, not measured.
 MAX_PAIR_ROTATION_DEG = 178.0
-# Minimum s2 / s1 of M (see module doc). Chosen from a measured sweep (12 poses, 0.5 mm / 0.2 deg
-# noise per pose, all relative rotations about axes within a cone of half-angle phi about one
-# direction): phi = 1 deg gave s2/s1 ~ 1e-4 and rotation errors of several degrees, phi = 5 deg
-# gave s2/s1 ~ 3e-3 and errors ~ 1 deg, phi = 10 deg gave s2/s1 ~ 1e-2 and errors ~ 0.5 deg.
-# 1e-2 refuses set-ups that cannot reach the 0.5 deg this module is tested to.
+# Minimum s2 / s1 of M (see module doc). Chosen from a measured sweep: 12 poses, registration
+# noise of RMS 0.5 mm / 0.2 deg per pose, flange rotations up to +-90 deg about axes within a cone
+# of half-angle phi, 100 seeds per phi. Median s2/s1 and median rotation error of X:
+#   phi  0.5 deg: 1.5e-5, 5.1 deg    phi  5 deg: 1.5e-3, 0.59 deg    phi 20 deg: 2.4e-2, 0.16 deg
+#   phi  2   deg: 2.4e-4, 1.4 deg    phi 10 deg: 6.0e-3, 0.30 deg    phi 45 deg: 1.3e-1, 0.10 deg
+# i.e. error ~ 0.12 * (per-pose rotation noise) / sqrt(s2/s1). Below 1e-2 the calibrated rotation
+# is worse than a single pose's registration noise, which is refused as "not observable". The
+# varied views used in tests/test_handeye.py give s2/s1 >= 0.09 (min over 300 seeds).
 DEFAULT_MIN_SINGULAR_RATIO = 1e-2
 # Input transforms must be rigid to this tolerance: max |R^T R - I| and |det R - 1|, and the
 # bottom row must be (0, 0, 0, 1) to it. float64 kinematics and registration results are rigid
@@ -322,7 +330,9 @@ def _rotation_park_martin(m: _Motions) -> np.ndarray:
 def _modified_rodrigues(rotvecs: np.ndarray) -> np.ndarray:
     """P = 2 sin(theta / 2) n for each rotation vector theta * n (rows)."""
     theta = np.linalg.norm(rotvecs, axis=1, keepdims=True)
-    return 2.0 * np.sin(theta / 2.0) * rotvecs / theta  # theta >= min pair rotation > 0
+    # sin(theta / 2) / theta, with its limit 1/2 at theta = 0 (a B that does not turn at all).
+    ratio = np.divide(np.sin(theta / 2.0), theta, out=np.full_like(theta, 0.5), where=theta > 0)
+    return 2.0 * ratio * rotvecs
 
 
 def _rotation_tsai_lenz(m: _Motions) -> np.ndarray:

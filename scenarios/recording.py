@@ -162,9 +162,11 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     face_n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # |n| = 2 * area
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], face_n)
+    corners = f.ravel()
+    weights = np.repeat(face_n, 3, axis=0)
+    n = np.stack(
+        [np.bincount(corners, weights=weights[:, c], minlength=len(v)) for c in range(3)], axis=1
+    )
     norm = np.linalg.norm(n, axis=1)
     n[norm == 0.0] = (0.0, 0.0, 1.0)
     norm[norm == 0.0] = 1.0
@@ -292,9 +294,10 @@ def default_blueprint(plots: Sequence[str] = ()) -> rrb.Blueprint:
 class RecorderConfig:
     """Tuning of `Recorder`; the defaults are chosen from measurements in docs/recording.md."""
 
-    pose_batch_frames: int = 10
+    pose_batch_frames: int = 20
     """Body poses are buffered and sent with `send_columns` every this many frames. Measured
-    (docs/recording.md): 40 bodies cost ~3 ms/frame logged one by one, <1 ms/frame batched by 10."""
+    (docs/recording.md): 40 bodies cost 3.2 ms/frame logged one by one, 0.38 ms/frame in
+    batches of 20."""
     pose_max_buffer_s: float = 0.5
     """...or once the oldest buffered frame is this old [s, wall clock], whichever comes first,
     so a run that is killed loses at most this much (checked on each `log_body_poses`)."""
@@ -616,9 +619,10 @@ class Recorder:
         points = None
         if points_cam is not None:
             points = _check_points("points_cam", points_cam)
-            points = points[np.all(np.isfinite(points), axis=1)]
+            if not np.isfinite(points).all():  # the flat check is ~100x faster than per row
+                points = points[np.isfinite(points).all(axis=1)]
             if len(points) > max_points:
-                points = points[:: math.ceil(len(points) / max_points)]
+                points = np.ascontiguousarray(points[:: math.ceil(len(points) / max_points)])
         self._set_time(sim_time_s)
         self._log(CAMERA, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         key = (int(width), int(height), float(fovy_deg))
@@ -791,10 +795,13 @@ __all__ = [
     "CONE",
     "ESCAPE_COMMAND",
     "HANDS",
+    "INFINITE_PLANE_HALF_SIZE_M",
     "LINE_OF_SIGHT",
     "OBSTACLE_POINT",
     "OBSTACLE_VELOCITY",
+    "PLANE_THICKNESS_M",
     "PLOTS",
+    "TEXT_LEVELS",
     "TIMELINE",
     "WORLD",
     "Recorder",
@@ -805,9 +812,11 @@ __all__ = [
     "geom_rgba",
     "hand_path",
     "mesh_vertices_faces",
+    "path_segment",
     "pinhole_focal_px",
     "plot_path",
     "quat_wxyz_to_xyzw",
     "rrd_times",
     "summarize_rrd",
+    "vertex_normals",
 ]

@@ -132,7 +132,8 @@ class XtionNoise:
         z = np.asarray(z_m, dtype=np.float32)
         th = np.minimum(np.nan_to_num(np.asarray(theta_rad, dtype=np.float32)), np.float32(1.5))
         f32 = np.float32
-        sigma = f32(self.sigma_base_m) + f32(self.sigma_quad_m_per_m2) * (z - f32(self.z_ref_m)) ** 2
+        dz = z - f32(self.z_ref_m)
+        sigma = f32(self.sigma_base_m) + f32(self.sigma_quad_m_per_m2) * dz**2
         with np.errstate(divide="ignore", invalid="ignore"):
             angular = f32(self.angular_coef_m) / np.sqrt(np.maximum(z, f32(1e-6)))
             angular = angular * th**2 / (f32(np.pi / 2) - th) ** 2

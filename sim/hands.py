@@ -72,7 +72,8 @@ class PushProfile:
                     if k in p:
                         v = p[k]
                         if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                            raise ProfileError(f"{where}.{k} must be a finite number >= 0, got {v!r}")
+                            raise ProfileError(
+                                f"{where}.{k} must be a finite number >= 0, got {v!r}")
                         vals[k] = float(v)
                 for k in ("force_world_n", "point_link_m"):
                     if k in p:
@@ -128,7 +129,7 @@ class SurgeonHands:
         for bid in set(self._bodies):
             d.xfrc_applied[bid] = 0.0
         self.current_wrenches = []
-        for p, bid in zip(self.profile.pushes, self._bodies):
+        for p, bid in zip(self.profile.pushes, self._bodies, strict=True):
             s = p.magnitude(t)
             if s == 0.0:
                 continue

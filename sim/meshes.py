@@ -295,6 +295,9 @@ def load_mesh(
             vertices, faces = _parse_ply(data)
     except _ParseError as err:
         raise MeshError(f"cannot read mesh {name}: {err}") from None
+    except (ValueError, IndexError, struct.error) as err:  # malformed beyond the checks above
+        reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise MeshError(f"cannot read mesh {name}: {reason}") from None
     if len(faces) == 0:
         raise MeshError(f"mesh {name} has no triangles")
     if not np.all(np.isfinite(vertices)):
@@ -336,21 +339,22 @@ _STL_VERTEX_RE = re.compile(r"vertex\s+(\S+)\s+(\S+)\s+(\S+)")
 
 
 def _parse_stl(data: bytes) -> tuple[np.ndarray, np.ndarray]:
-    # A binary STL is recognised by its size (84 + 50 n bytes; trailing bytes tolerated unless
-    # the file also looks like ASCII), because binary headers may also begin with "solid".
-    ascii_start = data.lstrip()[:5].lower() == b"solid"
+    # A binary STL is recognised by its exact size (84 + 50 n bytes), because binary headers may
+    # also begin with "solid"; any other size is ASCII if it starts with "solid", else corrupt.
+    count = needed = 0
     if len(data) >= 84:
         count = struct.unpack_from("<I", data, 80)[0]
         needed = 84 + _STL_RECORD.itemsize * count
-        if len(data) == needed or (len(data) > needed and not ascii_start):
+        if len(data) == needed:
             records = np.frombuffer(data, dtype=_STL_RECORD, count=count, offset=84)
             return _weld(records["corners"].reshape(-1, 3))
-    if ascii_start:
+    if data.lstrip()[:5].lower() == b"solid":
         return _parse_ascii_stl(data)
     if len(data) < 84:
         raise _ParseError(f"file too short for a binary STL ({len(data)} bytes, need at least 84)")
+    kind = "truncated binary STL" if len(data) < needed else "binary STL size mismatch"
     raise _ParseError(
-        f"truncated binary STL: header says {count} triangles ({needed} bytes) but the file has "
+        f"{kind}: header says {count} triangles ({needed} bytes) but the file has "
         f"{len(data)} bytes"
     )
 
@@ -459,6 +463,8 @@ def _parse_ply_header(data: bytes) -> tuple[str, list[_PlyElement], int]:
     if body < 0:
         raise _ParseError("PLY header has no end_header line")
     header = data[:end].decode("latin-1").splitlines()
+    if header[0].strip() != "ply":
+        raise _ParseError("not a PLY file (no 'ply' magic line)")
     fmt: str | None = None
     elements: list[_PlyElement] = []
     props: list[_PlyProperty] = []

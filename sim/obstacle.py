@@ -24,7 +24,8 @@ from sim.scene import LWR4_PREFIX, SceneConfig
 class LineMotion:
     """Straight-line motion of the obstacle tip in world [m], at ``speed_mps``.
 
-    The tip waits ``start_delay_s`` at ``start_world_m``, travels to ``end_world_m``, and with
+    The tip waits ``start_delay_s`` at ``start_world_m``, travels to ``end_world_m`` with a
+    trapezoidal speed profile (``accel_mps2``, so a real arm could follow it), and with
     ``ping_pong`` travels back and forth until the run ends.
     """
 
@@ -33,6 +34,7 @@ class LineMotion:
     speed_mps: float
     start_delay_s: float = 0.5
     ping_pong: bool = False
+    accel_mps2: float = 2.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed_mps) and 0 < self.speed_mps <= 1.0):
@@ -41,23 +43,48 @@ class LineMotion:
             raise ValueError("obstacle line must be at least 1 mm long")
         if not (math.isfinite(self.start_delay_s) and self.start_delay_s >= 0):
             raise ValueError(f"start delay {self.start_delay_s} s must be >= 0")
+        if not (math.isfinite(self.accel_mps2) and self.accel_mps2 > 0):
+            raise ValueError(f"obstacle acceleration {self.accel_mps2} m/s^2 must be positive")
 
     @property
     def length_m(self) -> float:
         return float(np.linalg.norm(np.subtract(self.end_world_m, self.start_world_m)))
 
     @property
+    def _peak_speed_mps(self) -> float:
+        # A line too short to reach full speed gets a triangular profile.
+        return min(self.speed_mps, math.sqrt(self.accel_mps2 * self.length_m))
+
+    @property
     def travel_s(self) -> float:
-        return self.length_m / self.speed_mps
+        """Duration of one pass [s]."""
+        v = self._peak_speed_mps
+        return self.length_m / v + v / self.accel_mps2
+
+    def _distance(self, t_s: float) -> float:
+        """Distance along one pass after t seconds of it [m]."""
+        v, a, T = self._peak_speed_mps, self.accel_mps2, self.travel_s
+        t = min(max(t_s, 0.0), T)
+        ta = v / a
+        if t < ta:
+            return 0.5 * a * t * t
+        if t > T - ta:
+            return self.length_m - 0.5 * a * (T - t) ** 2
+        return 0.5 * a * ta * ta + v * (t - ta)
 
     def position(self, t_s: float) -> np.ndarray:
         """Where the tip should be at time t [s]."""
         a, b = np.asarray(self.start_world_m), np.asarray(self.end_world_m)
-        s = max(0.0, t_s - self.start_delay_s) / self.travel_s
+        t = max(0.0, t_s - self.start_delay_s)
+        backwards = False
         if self.ping_pong:
-            s = s % 2.0
-            s = s if s <= 1.0 else 2.0 - s
-        return a + min(s, 1.0) * (b - a)
+            n = math.floor(t / self.travel_s)
+            t -= n * self.travel_s
+            backwards = n % 2 == 1
+        else:
+            t = min(t, self.travel_s)
+        f = self._distance(t) / self.length_m
+        return a + ((1.0 - f) if backwards else f) * (b - a)
 
     def distance_to_line_m(self, p: np.ndarray) -> float:
         a, b = np.asarray(self.start_world_m), np.asarray(self.end_world_m)
@@ -85,7 +112,7 @@ def crossing_line(target_world_m: np.ndarray, camera_world_m: np.ndarray, height
 def _lwr_model(scene_cfg: SceneConfig) -> mujoco.MjModel:
     root = mjcf.RootElement(model="lwr4_planner")
     frame = root.worldbody.attach(mjcf.from_path(str(LWR4.asset_path)))
-    frame.pos = list(scene_cfg.lwr4_base_xyz_m)
+    frame.pos = scene_cfg.lwr4_base_m.tolist()
     h = math.radians(scene_cfg.lwr4_base_yaw_deg) / 2
     frame.quat = [math.cos(h), 0, 0, math.sin(h)]
     return mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
@@ -100,10 +127,11 @@ def plan_line(motion: LineMotion, scene_cfg: SceneConfig, duration_s: float, dt_
     q0 = np.asarray(q_home if q_home is not None else LWR4.home_qpos_rad, dtype=float)
     cfg.update(q0)
     tip = f"{LWR4_PREFIX}/ee"
-    frame = mink.FrameTask(tip, "site", position_cost=1.0, orientation_cost=0.05, lm_damping=1e-3)
-    posture = mink.PostureTask(model, cost=1e-3)
+    frame = mink.FrameTask(tip, "site", position_cost=1.0, orientation_cost=1e-3, lm_damping=1e-4)
+    posture = mink.PostureTask(model, cost=1e-5)
     posture.set_target(q0)
-    speeds = {f"{LWR4_PREFIX}/{n}": v for n, v in zip(LWR4.joint_names, LWR4.max_speed_rad_s)}
+    speeds = {f"{LWR4_PREFIX}/{n}": v
+              for n, v in zip(LWR4.joint_names, LWR4.max_speed_rad_s, strict=True)}
     limits = [mink.ConfigurationLimit(model), mink.VelocityLimit(model, speeds)]
     # Hold the tip pointing down (toward the table) — any fixed orientation would do.
     R_down = mink.SO3.from_matrix(np.diag([1.0, -1.0, -1.0]))
@@ -120,7 +148,7 @@ def plan_line(motion: LineMotion, scene_cfg: SceneConfig, duration_s: float, dt_
     worst = 0.0
     for k in range(n):
         p = motion.position(k * dt_s)
-        solve_to(p, 2, dt_s)
+        solve_to(p, 4, dt_s)
         traj[k] = cfg.q
         worst = max(worst, float(np.linalg.norm(cfg.get_transform_frame_to_world(tip, "site")
                                                 .translation() - p)))

@@ -17,6 +17,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 from dm_control import mjcf
+from scipy.spatial.transform import Rotation
 
 from sim.meshes import TriMesh, load_mesh, write_stl
 from sim.robots import ASSETS_DIR, IIWA14, LWR4, ArmSpec
@@ -27,12 +28,19 @@ CAMERA_NAME = "iiwa14/xtion/depth"
 BONE_BODY = "bone"
 PHANTOM_DIR = ASSETS_DIR / "knee"
 PHANTOM_PARTS = {"femur": PHANTOM_DIR / "femur.stl", "tibia": PHANTOM_DIR / "tibia.stl"}
-FLOOR_Z_M = -0.80  # iiwa on a 0.80 m cart; chosen so the table top (0.78 m) is just below the base
+# Seed and null-space posture of the lab ``home`` IK [deg]. Looking down at the table from 30 deg
+# off vertical needs the flange pitched 150 deg from vertical, shared by joints 2, 4 and 6 (each
+# limited to 120 deg): upper arm 20 deg forward, forearm 60 deg forward, wrist 90 deg. From the
+# link lengths that puts the camera about 0.6 m in front of and 0.4 m above the base, so the bone
+# sits ~1.1 m in front of and ~0.15 m below the iiwa base. The IK refines the rest.
+LAB_SEED_DEG = (0.0, 20.0, 0.0, 40.0, 0.0, 90.0, 0.0)
+# iiwa on a 0.98 m cart; the table top (0.78 m high) is then 0.20 m below the iiwa base.
+FLOOR_Z_M = -0.98
 
 
 @dataclass(frozen=True)
 class BoneConfig:
-    """The target bone. ``path=None`` is the generated knee phantom (``parts`` picks femur/tibia)."""
+    """The target bone. ``path=None``: the generated knee phantom (``parts``: femur, tibia)."""
 
     path: Path | None = None
     units: str = "m"
@@ -53,12 +61,12 @@ class SceneConfig:
 
     camera_distance_m: float = 1.1
     view_tilt_deg: float = 30.0
-    table_x_m: float = 0.75
+    table_x_m: float | None = None  # None: 1.10 m, shifted with the camera distance (see below)
     bone_yaw_deg: float = 0.0
     bone_offset_m: tuple[float, float] = (0.0, 0.0)  # (x, y) on the table top from its centre
     bone: BoneConfig = field(default_factory=BoneConfig)
     with_lwr4: bool = True
-    lwr4_base_xyz_m: tuple[float, float, float] = (1.40, 0.0, -0.10)
+    lwr4_base_xyz_m: tuple[float, float, float] = (1.75, 0.0, -0.30)
     lwr4_base_yaw_deg: float = 180.0  # facing the iiwa across the table
     obstacle_sphere_radius_m: float = 0.0  # > 0 adds a mocap sphere (paper-sim robot mode)
     offscreen_size: tuple[int, int] = (640, 480)
@@ -71,8 +79,38 @@ class SceneConfig:
             )
         if not 0.0 <= self.view_tilt_deg <= 60.0:
             raise ValueError(f"view tilt {self.view_tilt_deg} deg is outside 0-60 deg")
+        if self.table_x_m is not None and not 0.6 <= self.table_x_m <= 1.6:
+            raise ValueError(f"table position {self.table_x_m} m is outside 0.6-1.6 m")
         if not (math.isfinite(self.timestep_s) and self.timestep_s > 0):
             raise ValueError(f"timestep {self.timestep_s} s must be a positive number")
+
+
+    @property
+    def lab_shift_m(self) -> np.ndarray:
+        """How far the patient side of the lab (table, floor, LWR4+) moves from its 1.1 m layout.
+
+        At other camera distances the table, the floor (the iiwa's cart height) and the LWR4+
+        move along the view direction by (d − 1.1 m), so the camera keeps the same, comfortable
+        iiwa pose and only the bone moves away from it.
+        """
+        t = math.radians(self.view_tilt_deg)
+        return (self.camera_distance_m - 1.1) * np.array([math.sin(t), 0.0, -math.cos(t)])
+
+    @property
+    def table_x(self) -> float:
+        """Table centre along world x [m]: 1.10 m, plus the lab shift, unless given."""
+        if self.table_x_m is not None:
+            return self.table_x_m
+        return 1.10 + float(self.lab_shift_m[0])
+
+    @property
+    def floor_z(self) -> float:
+        """Floor height in world [m] (the iiwa base is at z = 0 on its cart)."""
+        return FLOOR_Z_M + float(self.lab_shift_m[2])
+
+    @property
+    def lwr4_base_m(self) -> np.ndarray:
+        return np.asarray(self.lwr4_base_xyz_m) + self.lab_shift_m
 
 
 @dataclass
@@ -137,6 +175,7 @@ def _R_to_quat(R: np.ndarray) -> np.ndarray:
 
 def compose(cfg: SceneConfig) -> tuple[mjcf.RootElement, TriMesh, np.ndarray, np.ndarray]:
     """Build the PyMJCF tree. Returns (root, bone mesh, bone centre in bone frame, bone pose)."""
+    floor_z, lwr4_base = cfg.floor_z, cfg.lwr4_base_m.tolist()
     root = mjcf.RootElement(model="regassist_lab")
     root.compiler.angle = "radian"
     root.option.timestep = cfg.timestep_s
@@ -150,10 +189,14 @@ def compose(cfg: SceneConfig) -> tuple[mjcf.RootElement, TriMesh, np.ndarray, np
     root.statistic.center = [0.5, 0.0, 0.2]
     root.visual.map.znear = 0.025
     root.visual.map.zfar = 4.0
-    # Spheres/capsules are drawn tessellated; 28 slices (the default) put facets up to 3 mm inside
-    # a 0.15 m sphere, so use finer tessellation for honest depth.
-    root.visual.quality.numslices = 128
-    root.visual.quality.numstacks = 64
+    # Spheres/capsules are drawn tessellated: facets sit up to r (1 - cos(pi/slices)) inside the
+    # true surface, 3 mm for a 0.15 m sphere at the default 28 slices. 48/24 gives <= 0.3 mm there
+    # at ~10 ms per 640x480 depth frame; 128/64 cost 38 ms (measured, Mesa llvmpipe, 2 cores).
+    root.visual.quality.numslices = 48
+    root.visual.quality.numstacks = 24
+    # No multisampling: a depth sensor does not blend foreground and background at edges, and
+    # resolving 4x MSAA depth cost ~35 ms per 640x480 frame with Mesa's software renderer.
+    root.visual.quality.offsamples = 0
     root.visual.quality.shadowsize = 0  # colour renders stay cheap; depth does not need shadows
     root.asset.add("texture", name="grid", type="2d", builtin="checker", width=256, height=256,
                    rgb1=[0.32, 0.34, 0.36], rgb2=[0.28, 0.30, 0.32])
@@ -162,11 +205,11 @@ def compose(cfg: SceneConfig) -> tuple[mjcf.RootElement, TriMesh, np.ndarray, np
     wb = root.worldbody
     wb.add("light", name="top", pos=[0.6, 0, 2.5], dir=[0, 0, -1], directional=True,
            castshadow=False)
-    wb.add("geom", name="floor", type="plane", size=[3, 3, 0.1], pos=[0, 0, FLOOR_Z_M],
+    wb.add("geom", name="floor", type="plane", size=[3, 3, 0.1], pos=[0, 0, floor_z],
            material="floor", contype=1, conaffinity=1)
     # Cart the iiwa stands on (its top is the iiwa base, z = 0).
-    wb.add("geom", name="iiwa_cart", type="box", size=[0.2, 0.2, -FLOOR_Z_M / 2],
-           pos=[-0.05, 0, FLOOR_Z_M / 2], rgba=[0.55, 0.57, 0.6, 1], contype=1, conaffinity=1)
+    wb.add("geom", name="iiwa_cart", type="box", size=[0.2, 0.2, -floor_z / 2],
+           pos=[-0.05, 0, floor_z / 2], rgba=[0.55, 0.57, 0.6, 1], contype=1, conaffinity=1)
 
     iiwa = mjcf.from_path(str(IIWA14.asset_path))
     xtion = mjcf.from_path(str(ASSETS_DIR / "xtion" / "xtion.xml"))
@@ -175,8 +218,8 @@ def compose(cfg: SceneConfig) -> tuple[mjcf.RootElement, TriMesh, np.ndarray, np
 
     table = mjcf.from_path(str(ASSETS_DIR / "table" / "table.xml"))
     table_frame = wb.attach(table)
-    table_frame.pos = [cfg.table_x_m, 0.0, FLOOR_Z_M]
-    top_z = FLOOR_Z_M + _table_top_height(table)
+    table_frame.pos = [cfg.table_x, 0.0, floor_z]
+    top_z = floor_z + _table_top_height(table)
 
     bone_mesh = load_bone_mesh(cfg.bone)
     lo, hi = bone_mesh.vertices_m.min(axis=0), bone_mesh.vertices_m.max(axis=0)
@@ -184,7 +227,7 @@ def compose(cfg: SceneConfig) -> tuple[mjcf.RootElement, TriMesh, np.ndarray, np
     R_wb = _bone_rotation(cfg.bone_yaw_deg)
     # Rest the bone on the table: lowest rotated vertex 1 mm above the top.
     rotated = (bone_mesh.vertices_m - centre_local) @ R_wb.T
-    centre_world = np.array([cfg.table_x_m + cfg.bone_offset_m[0], cfg.bone_offset_m[1],
+    centre_world = np.array([cfg.table_x + cfg.bone_offset_m[0], cfg.bone_offset_m[1],
                              top_z + 0.001 - rotated[:, 2].min()])
     p_wb = centre_world - R_wb @ centre_local
     bone = wb.add("body", name=BONE_BODY, mocap=True, pos=p_wb.tolist(),
@@ -196,11 +239,11 @@ def compose(cfg: SceneConfig) -> tuple[mjcf.RootElement, TriMesh, np.ndarray, np
 
     if cfg.with_lwr4:
         lwr = mjcf.from_path(str(LWR4.asset_path))
-        wb.add("geom", name="lwr4_cart", type="box", size=[0.15, 0.15, (cfg.lwr4_base_xyz_m[2]
-               - FLOOR_Z_M) / 2], pos=[cfg.lwr4_base_xyz_m[0], cfg.lwr4_base_xyz_m[1],
-               (cfg.lwr4_base_xyz_m[2] + FLOOR_Z_M) / 2], rgba=[0.55, 0.57, 0.6, 1])
+        wb.add("geom", name="lwr4_cart", type="box", size=[0.15, 0.15, (lwr4_base[2]
+               - floor_z) / 2], pos=[lwr4_base[0], lwr4_base[1],
+               (lwr4_base[2] + floor_z) / 2], rgba=[0.55, 0.57, 0.6, 1])
         frame = wb.attach(lwr)
-        frame.pos = list(cfg.lwr4_base_xyz_m)
+        frame.pos = list(lwr4_base)
         frame.quat = _quat_z(cfg.lwr4_base_yaw_deg)
     if cfg.obstacle_sphere_radius_m > 0:
         obs = wb.add("body", name="obstacle", mocap=True, pos=[0, 0, -0.5])
@@ -215,11 +258,12 @@ def _table_top_height(table: mjcf.RootElement) -> float:
 
 
 def _camera_target_pose(target: np.ndarray, distance_m: float, tilt_deg: float) -> np.ndarray:
-    """R_world_cam columns and position for a camera looking at ``target`` (image up = +y)."""
+    """T_world_cam for a camera looking at ``target``. Image up (+y_c) is world −y, which is how
+    the Xtion sits on the flange when the iiwa reaches forward without rolling its wrist."""
     t = math.radians(tilt_deg)
     u = np.array([-math.sin(t), 0.0, math.cos(t)])  # target → camera
     z_c = u
-    x_c = np.cross([0.0, 1.0, 0.0], z_c)
+    x_c = np.cross([0.0, -1.0, 0.0], z_c)
     x_c /= np.linalg.norm(x_c)
     y_c = np.cross(z_c, x_c)
     T = np.eye(4)
@@ -231,15 +275,11 @@ def _camera_target_pose(target: np.ndarray, distance_m: float, tilt_deg: float) 
 def solve_home(model: mujoco.MjModel, target_world: np.ndarray, cfg: SceneConfig) -> np.ndarray:
     """Damped least-squares IK for the iiwa so the camera sits at the desired pose.
 
-    Starts from the iiwa's own ``home`` and pulls the redundant DOF toward it in the null space.
+    Starts from :data:`LAB_SEED_DEG` and pulls the redundant DOF toward it in the null space.
     Raises if the pose is not reached within 0.1 mm / 0.01°.
     """
     data = mujoco.MjData(model)
-    key = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, f"{IIWA_PREFIX}/home")
-    if key >= 0:
-        mujoco.mj_resetDataKeyframe(model, data, key)
-    else:
-        mujoco.mj_resetData(model, data)
+    mujoco.mj_resetData(model, data)
     cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA_NAME)
     body = int(model.cam_bodyid[cam])
     jids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{IIWA_PREFIX}/{j}")
@@ -247,16 +287,19 @@ def solve_home(model: mujoco.MjModel, target_world: np.ndarray, cfg: SceneConfig
     qadr = np.array([model.jnt_qposadr[j] for j in jids])
     dadr = np.array([model.jnt_dofadr[j] for j in jids])
     lim = np.array(IIWA14.joint_limits_rad)
-    q_nom = np.array(IIWA14.home_qpos_rad)
+    q_nom = np.radians(LAB_SEED_DEG)
+    data.qpos[qadr] = q_nom
     T_des = _camera_target_pose(target_world, cfg.camera_distance_m, cfg.view_tilt_deg)
     jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
     err = np.inf
     for _ in range(500):
         mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)  # mj_jac reads cdof, computed here
+        mujoco.mj_camlight(model, data)  # camera frames are not part of mj_kinematics
         p = data.cam_xpos[cam]
         R = data.cam_xmat[cam].reshape(3, 3)
         e_p = T_des[:3, 3] - p
-        e_r = 0.5 * sum(np.cross(R[:, i], T_des[:3, i]) for i in range(3))
+        e_r = Rotation.from_matrix(T_des[:3, :3] @ R.T).as_rotvec()
         err = max(np.linalg.norm(e_p) / 1e-4, np.linalg.norm(e_r) / math.radians(0.01))
         if err < 1.0:
             break

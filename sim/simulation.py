@@ -269,13 +269,17 @@ class Simulation:
     def depth_due(self) -> bool:
         return self.config.render and self.data.time + 1e-9 >= self._next_depth_s
 
-    def poll_depth(self) -> DepthFrame | None:
-        """A new depth frame if the 30 Hz camera clock is due, else None."""
+    def tick_depth_clock(self) -> bool:
+        """Advance the camera clock if a frame is due; True when it was (the caller renders)."""
         if not self.depth_due():
-            return None
+            return False
         self._next_depth_s += 1.0 / self.config.depth_hz
         self._frames += 1
-        return self.camera.render(self.data)
+        return True
+
+    def poll_depth(self) -> DepthFrame | None:
+        """A new depth frame if the 30 Hz camera clock is due, else None."""
+        return self.camera.render(self.data) if self.tick_depth_clock() else None
 
     # ----------------------------------------------------------------- sensors (what a robot has)
     def joint_positions(self, arm: str) -> np.ndarray:

@@ -109,9 +109,10 @@ class GroundTruth:
         """Pairs of bodies of different robots (or robot and bone/table) in contact now."""
         m, d = self._sim.model, self._sim.data
         out = []
+        body = mujoco.mjtObj.mjOBJ_BODY
         for c in d.contact[: d.ncon]:
-            b1 = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[c.geom1])) or "world"
-            b2 = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[c.geom2])) or "world"
+            b1 = mujoco.mj_id2name(m, body, int(m.geom_bodyid[c.geom1])) or "world"
+            b2 = mujoco.mj_id2name(m, body, int(m.geom_bodyid[c.geom2])) or "world"
             r1, r2 = b1.split("/")[0], b2.split("/")[0]
             if r1 != r2 and ({r1, r2} & {"iiwa14", "lwr4"}):
                 out.append((b1, b2))

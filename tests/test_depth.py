@@ -113,12 +113,13 @@ def test_grazing_incidence_reads_invalid_and_noisier():
     # Nguyen et al.'s angular term: 0.0001/sqrt(z) * theta^2 / (pi/2 - theta)^2 = 0.4 mm at 60 deg
     assert noise.sigma_m(1.0, math.radians(60)) == pytest.approx(0.001884 + 0.0004, rel=1e-4)
     assert noise.sigma_m(1.0, math.radians(70)) > 1.5 * noise.sigma_m(1.0, 0.0)
-    # Camera 1.0 m up, pitched 80 deg: the far part of the floor is seen at > 75 deg.
-    q = [math.cos(math.radians(40)), math.sin(math.radians(40)), 0, 0]
-    cam, frame = _render(_model(cam_pos="0 0 1.0", cam_quat=" ".join(map(str, q))),
+    # Camera 0.25 m up, pitched 75 deg: the far part of the floor is seen at > 75 deg and
+    # 1-3.5 m away.
+    q = [math.cos(math.radians(37.5)), math.sin(math.radians(37.5)), 0, 0]
+    cam, frame = _render(_model(cam_pos="0 0 0.25", cam_quat=" ".join(map(str, q))),
                          noise=noise)
-    _, clean = _render(_model(cam_pos="0 0 1.0", cam_quat=" ".join(map(str, q))),
-                       noise=XtionNoise(enabled=False, range_max_m=100.0))
+    _, clean = _render(_model(cam_pos="0 0 0.25", cam_quat=" ".join(map(str, q))),
+                       noise=CLEAN)
     theta = incidence_angle_rad(clean.depth_m, cam.intrinsics)
     graze = (theta > math.radians(76)) & (clean.depth_m > 0.8) & (clean.depth_m < 3.5)
     assert graze.sum() > 1000

@@ -180,6 +180,10 @@ def test_not_in_cone_and_static_give_zero():
         omega = get_planner(name)(a, b, 0.5, k_b, in_cone=False)
         np.testing.assert_array_equal(omega, np.zeros(3))
     np.testing.assert_array_equal(get_planner("static")(a, b, 0.5, k_b, in_cone=True), np.zeros(3))
+    # without an obstacle the caller may pass placeholders: they are not used
+    for name in PLANNER_NAMES:
+        omega = get_planner(name)(a, np.zeros(3), 0.0, np.zeros(3), in_cone=False)
+        np.testing.assert_array_equal(omega, np.zeros(3))
 
 
 def test_obstacle_on_the_line_of_sight_uses_documented_sides():

@@ -26,9 +26,8 @@ from controllers.ik import (
 # A numpy 7-DOF arm with the iiwa 14's public geometry (DESIGN.md §6): axes z y z y z y z,
 # shoulder 0.36 m, elbow +0.42 m, wrist +0.40 m, flange +0.126 m, all on the base z axis at q = 0.
 AXES = (2, 1, 2, 1, 2, 1, 2)
-JOINT_POINTS_M = np.array(
-    [[0, 0, 0.36], [0, 0, 0.36], [0, 0, 0.78], [0, 0, 0.78], [0, 0, 1.18], [0, 0, 1.18], [0, 0, 1.18]]
-)
+JOINT_HEIGHTS_M = (0.36, 0.36, 0.78, 0.78, 1.18, 1.18, 1.18)
+JOINT_POINTS_M = np.array([[0.0, 0.0, z] for z in JOINT_HEIGHTS_M])
 FLANGE_M = np.array([0.0, 0.0, 1.306])
 P_F_IN_E_M = np.array([0.03, -0.02, 1.1])  # F 1.1 m ahead of the flange, slightly off-axis
 Q_MIN = np.radians([-170, -120, -170, -120, -170, -120, -175])

@@ -5,20 +5,21 @@ script (binary STL, metres). The output is deterministic: the same inputs give b
 
 Frame (both meshes): knee in extension; origin at the knee joint centre, midway between the lowest
 points of the femoral condyles and the tibial plateau; +z superior (along the femoral shaft), +x
-anterior, +y medial. It is a RIGHT knee, so the lateral side is −y. A joint space of about 4 mm
-separates femur and tibia, so the two meshes do not touch.
+anterior, +y medial. It is a RIGHT knee, so the lateral side is −y. A joint space of about 3.8 mm
+(measured) separates femur and tibia, so the two meshes do not touch.
 
 Method. Each bone is an implicit field f(p) (negative inside, roughly a signed distance in mm) built
 from ellipsoids, tapered capsules and elliptic cylinders with smooth unions and subtractions. The
 field is sampled on a regular grid, polygonised with surface nets (one vertex per grid cell the
-surface crosses, one quad per crossing grid edge, which gives a closed, consistently oriented
-surface when the grid is fine against the shape's features), then relaxed with Laplacian smoothing
-while every vertex is projected back onto f = 0 with Newton steps. Quads are split along their
-shorter diagonal. numpy only.
+surface crosses, one quad per crossing grid edge; a closed, consistently oriented surface once
+every grid cube is crossed by at most one sheet, which :func:`repair_topology` enforces), then
+relaxed with Laplacian smoothing while every vertex is projected back onto f = 0 with Newton steps.
+Quads are split along their shorter diagonal. The result is checked: closed 2-manifold, Euler
+characteristic 2, every face normal along the field's outward gradient. numpy only.
 
-The shapes are a phantom, not a specific patient. Dimensions were chosen to fall within typical
-adult ranges and to match the real bone meshes in /work/shared/data/bones roughly (femur there
-64.4 mm antero-posterior x 80.0 mm medio-lateral, tibia 56.7 x 72.0 mm, per their PROVENANCE.md).
+The shapes are a phantom, not a specific patient. Dimensions were chosen to match roughly the real
+right knee of the Lenhart et al. (2015) model (femur 64.4 mm antero-posterior x 80.0 mm
+medio-lateral, tibia 56.7 x 72.0 mm, per the PROVENANCE.md of the project's shared bone meshes).
 The asymmetries registration needs are deliberate: the medial femoral condyle is larger and reaches
 further distally and posteriorly than the lateral one, the lateral trochlear facet stands further
 anterior, the epicondyles and the adductor tubercle differ, the shaft leans laterally going up
@@ -44,10 +45,11 @@ from sim.meshes import TriMesh, load_mesh, write_stl  # noqa: E402
 
 Field = Callable[[np.ndarray], np.ndarray]
 
-#: Grid spacing [mm]. Chosen: 1.5 mm keeps each bone under 40k triangles (the brief's budget, the
-#: meshes are rendered and registered often) while the projection onto the exact implicit surface
-#: keeps the chordal error of curved regions far below the depth sensor's noise (about 1.5 mm at
-#: 1.1 m, DESIGN.md §5).
+#: Grid spacing [mm]. Chosen: at 1.5 mm the femur has 26k and the tibia 20k triangles (measured),
+#: inside the 40k budget for meshes that are rendered and registered often (1.25 mm gives 38k for
+#: the femur, too close). Vertices lie on the exact implicit surface, and with a mean edge of
+#: 1.35 mm the chordal error is below 0.1 mm wherever the radius of curvature is 3 mm or more,
+#: far below the depth noise at 1.1 m (about 2.1 mm from sigma_z(z) in DESIGN.md §5).
 DEFAULT_RESOLUTION_MM = 1.5
 
 #: Sampling boxes (min corner, max corner) [mm], with at least two grid cells of outside margin
@@ -65,12 +67,16 @@ TIBIA_CAP_Z_MM = -90.0
 # --------------------------------------------------------------------------------------------
 
 
+def _norm_rows(a: np.ndarray) -> np.ndarray:
+    return np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1] + a[:, 2] * a[:, 2])
+
+
 def ellipsoid(p: np.ndarray, centre: Sequence[float], radii: Sequence[float]) -> np.ndarray:
     """Approximate signed distance to an axis-aligned ellipsoid (exact on the surface)."""
     r = np.asarray(radii, dtype=np.float64)
     q = p - np.asarray(centre, dtype=np.float64)
-    k0 = np.linalg.norm(q / r, axis=1)
-    k1 = np.linalg.norm(q / (r * r), axis=1)
+    k0 = _norm_rows(q / r)
+    k1 = _norm_rows(q / (r * r))
     safe = np.where(k1 > 0, k1, 1.0)
     return np.where(k1 > 0, k0 * (k0 - 1.0) / safe, -r.min())
 
@@ -83,7 +89,7 @@ def capsule(
     ab = np.asarray(b, dtype=np.float64) - a_
     t = np.clip((p - a_) @ ab / (ab @ ab), 0.0, 1.0)
     closest = a_ + t[:, None] * ab
-    return np.linalg.norm(p - closest, axis=1) - (ra + t * (rb - ra))
+    return _norm_rows(p - closest) - (ra + t * (rb - ra))
 
 
 def vertical_shaft(
@@ -128,7 +134,7 @@ def smax(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
 def femur_field(p: np.ndarray) -> np.ndarray:
     """Right distal femur [mm]; lowest points of the condyles near z = +1.5 (medial), +2.5."""
     # condyles: the medial (+y) one larger, lower and reaching further posterior (−x)
-    medial = ellipsoid(p, (-1.0, 21.0, 23.5), (30.0, 14.0, 22.0))
+    medial = ellipsoid(p, (-1.5, 21.0, 23.5), (31.0, 14.0, 22.0))
     lateral = ellipsoid(p, (1.0, -21.0, 23.5), (28.0, 13.0, 21.0))
     f = smin(medial, lateral, 4.0)
     # metaphyseal flare joining the condyles to the shaft
@@ -138,11 +144,11 @@ def femur_field(p: np.ndarray) -> np.ndarray:
     shaft = smax(shaft, 40.0 - p[:, 2], 2.0)
     f = smin(f, shaft, 14.0)
     # trochlea: anterior block between the condyles, its lateral facet more prominent
-    f = smin(f, ellipsoid(p, (10.0, -1.0, 30.0), (17.0, 28.0, 24.0)), 5.0)
-    f = smin(f, ellipsoid(p, (15.0, -14.0, 34.0), (10.0, 11.0, 17.0)), 5.0)
+    f = smin(f, ellipsoid(p, (11.5, -1.0, 30.0), (17.0, 28.0, 24.0)), 5.0)
+    f = smin(f, ellipsoid(p, (20.0, -15.0, 34.0), (11.0, 10.0, 17.0)), 5.0)
     # epicondyles (medial larger) and the adductor tubercle above the medial one: low, broad
-    f = smin(f, ellipsoid(p, (-3.0, 33.0, 30.0), (13.0, 6.0, 13.0)), 8.0)
-    f = smin(f, ellipsoid(p, (-2.0, -31.5, 28.0), (10.0, 5.0, 10.0)), 7.0)
+    f = smin(f, ellipsoid(p, (-3.0, 35.0, 30.0), (13.0, 6.0, 13.0)), 8.0)
+    f = smin(f, ellipsoid(p, (-2.0, -33.5, 28.0), (10.0, 5.0, 10.0)), 7.0)
     f = smin(f, ellipsoid(p, (-7.0, 28.0, 48.0), (6.0, 5.0, 9.0)), 6.0)
     # patellar groove: carved down the anterior face, slightly lateral of the midline
     groove = capsule(p, (33.0, -2.0, 14.0), (31.0, -4.0, 58.0), 10.0, 9.0)
@@ -156,14 +162,17 @@ def femur_field(p: np.ndarray) -> np.ndarray:
 
 def tibia_field(p: np.ndarray) -> np.ndarray:
     """Right proximal tibia [mm]; plateau near z = −2.5 (medial, concave), −1.5 (lateral)."""
-    # tibial condyles: medial (+y) larger; its top is dished below, the lateral one stays convex
-    medial = ellipsoid(p, (-2.0, 18.0, -10.0), (25.0, 21.0, 10.0))
-    lateral = ellipsoid(p, (-4.0, -19.0, -11.0), (21.0, 18.0, 9.5))
+    # tibial condyles: the medial (+y) one larger, a flat-topped slab (narrowing downward) with
+    # a shallow concave dish carved into its top; the lateral one smaller and convex
+    medial = vertical_shaft(p, -16.0, 0.0, (-2.0, 16.0), (-2.0, 18.0), (21.0, 16.0), (25.0, 20.0))
+    medial = smax(smax(medial, p[:, 2] + 1.5, 4.0), -15.0 - p[:, 2], 8.0)
+    dish = ellipsoid(p, (-2.0, 19.5, 4.0), (18.0, 13.0, 8.0))
+    medial = smax(medial, -dish, 2.0)
+    lateral = ellipsoid(p, (-3.0, -19.0, -12.2), (21.0, 18.0, 9.5))
     f = smin(medial, lateral, 6.0)
-    dish = ellipsoid(p, (-1.0, 20.0, 3.5), (26.0, 18.0, 6.0))
-    f = smax(f, -dish, 2.0)
-    # metaphysis under the plateau
-    f = smin(f, ellipsoid(p, (-3.0, 0.0, -24.0), (25.0, 36.0, 20.0)), 10.0)
+    # metaphysis under the plateau, and the anterior intercondylar area filling the front
+    f = smin(f, ellipsoid(p, (-3.0, 0.0, -25.0), (25.0, 36.0, 20.0)), 14.0)
+    f = smin(f, ellipsoid(p, (10.0, 0.0, -9.0), (13.0, 20.0, 7.0)), 6.0)
     # posterior intercondylar area: a notch between the condyles at the back
     f = smax(f, -ellipsoid(p, (-31.0, 0.0, -6.0), (9.0, 8.0, 9.0)), 3.0)
     # intercondylar eminence: medial spine taller than the lateral one
@@ -194,19 +203,80 @@ def _grid(box_mm: tuple[Sequence[float], Sequence[float]], h_mm: float):
     return lo, shape, axes
 
 
+_CORNERS = np.array([(i, j, k) for i in (0, 1) for j in (0, 1) for k in (0, 1)])  # bit 4i+2j+k
+
+
+def _simple_cube_table() -> np.ndarray:
+    """For each of the 256 inside/outside patterns of a cube's corners: True when the inside
+    corners are connected through cube edges and so are the outside ones. Exactly then the
+    surface crosses the cube as a single disk, no face has diagonally alternating signs (the
+    ambiguous case that makes surface nets non-manifold), and one vertex per cube is right."""
+    adjacent = [[b for b in range(8) if np.abs(_CORNERS[a] - _CORNERS[b]).sum() == 1]
+                for a in range(8)]
+
+    def connected(members: list[int]) -> bool:
+        if not members:
+            return True
+        seen, todo = {members[0]}, [members[0]]
+        while todo:
+            for b in adjacent[todo.pop()]:
+                if b in members and b not in seen:
+                    seen.add(b)
+                    todo.append(b)
+        return len(seen) == len(members)
+
+    table = np.zeros(256, dtype=bool)
+    for code in range(256):
+        inside = [b for b in range(8) if code >> b & 1]
+        outside = [b for b in range(8) if not code >> b & 1]
+        table[code] = connected(inside) and connected(outside)
+    return table
+
+
+_SIMPLE_CUBE = _simple_cube_table()
+
+
+def repair_topology(f: np.ndarray) -> int:
+    """Make every grid cube "simple" (see :func:`_simple_cube_table`) by eroding: in each
+    offending cube, the inside corner nearest the surface (the largest negative f) is set to
+    +1e-6, so the surface moves inward by less than a grid step there. Each round removes at
+    least one inside grid point and a cube with no inside corner is simple, so this terminates.
+    Modifies ``f`` in place and returns the number of grid values changed. Needed only where the
+    shape has a feature thinner than the grid (e.g. a knife-edge rim at a coarse resolution)."""
+    changed = 0
+    n = tuple(s - 1 for s in f.shape)
+    while True:
+        inside = f < 0
+        code = np.zeros(n, dtype=np.int64)
+        for bit, (i, j, k) in enumerate(_CORNERS):
+            code |= inside[i:i + n[0], j:j + n[1], k:k + n[2]].astype(np.int64) << bit
+        bad = np.argwhere(~_SIMPLE_CUBE[code])
+        if len(bad) == 0:
+            return changed
+        corners = bad[:, None, :] + _CORNERS[None, :, :]  # (B, 8, 3)
+        values = f[corners[..., 0], corners[..., 1], corners[..., 2]]
+        values = np.where(values < 0, values, -np.inf)  # only inside corners are candidates
+        pick = corners[np.arange(len(bad)), np.argmax(values, axis=1)]
+        i, j, k = np.unique(pick, axis=0).T
+        f[i, j, k] = 1e-6
+        changed += len(i)
+
+
 def surface_nets(
     field: Field, box_mm: tuple[Sequence[float], Sequence[float]], h_mm: float
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, int]:
     """Polygonise {field < 0} in ``box_mm`` at spacing ``h_mm``.
 
-    Returns vertices (V, 3) [mm] (the mean of the cell's edge crossings) and quads (Q, 4),
-    counter-clockwise seen from outside.
+    Returns vertices (V, 3) [mm] (the mean of the cell's edge crossings), quads (Q, 4),
+    counter-clockwise seen from outside, and the number of grid values
+    :func:`repair_topology` had to change.
     """
     lo, shape, axes = _grid(box_mm, h_mm)
     gx, gy, gz = np.meshgrid(*axes, indexing="ij")
     pts = np.stack([gx.ravel(), gy.ravel(), gz.ravel()], axis=1)
     f = field(pts).reshape(shape)
     f = np.where(f == 0.0, 1e-9, f)  # no grid value on the surface: every crossing is strict
+    repaired = repair_topology(f)
     inside = f < 0
     if inside[0].any() or inside[-1].any() or inside[:, 0].any() or inside[:, -1].any() or \
             inside[:, :, 0].any() or inside[:, :, -1].any():
@@ -247,16 +317,14 @@ def surface_nets(
     vertex_id[active] = np.arange(len(active))
     vertices = acc[active] / count[active, None]
     quads = vertex_id[np.concatenate(crossings, axis=0)]
-    return vertices, quads
+    return vertices, quads, repaired
 
 
 def _gradient(field: Field, p: np.ndarray, eps_mm: float = 1e-3) -> np.ndarray:
-    g = np.empty_like(p)
-    for k in range(3):
-        d = np.zeros(3)
-        d[k] = eps_mm
-        g[:, k] = (field(p + d) - field(p - d)) / (2.0 * eps_mm)
-    return g
+    """Central-difference gradient of the field at p (one batched evaluation)."""
+    offsets = np.concatenate([np.eye(3), -np.eye(3)]) * eps_mm
+    values = field((p[None, :, :] + offsets[:, None, :]).reshape(-1, 3)).reshape(6, len(p))
+    return (values[:3] - values[3:]).T / (2.0 * eps_mm)
 
 
 def project(field: Field, p: np.ndarray, max_step_mm: float, iterations: int = 4) -> np.ndarray:
@@ -303,9 +371,10 @@ def quads_to_triangles(vertices: np.ndarray, quads: np.ndarray) -> np.ndarray:
 
 def build_bone(
     field: Field, box_mm: tuple[Sequence[float], Sequence[float]], h_mm: float, name: str
-) -> TriMesh:
-    """Polygonise, relax and check one bone; returns it in metres."""
-    vertices, quads = surface_nets(field, box_mm, h_mm)
+) -> tuple[TriMesh, int]:
+    """Polygonise, relax and check one bone; returns it in metres and the number of grid values
+    the topology repair changed."""
+    vertices, quads, repaired = surface_nets(field, box_mm, h_mm)
     vertices = relax(field, vertices, quads, h_mm)
     faces = quads_to_triangles(vertices, quads)
     mesh = TriMesh(vertices * 1e-3, faces, name)
@@ -322,7 +391,7 @@ def build_bone(
     if flipped:
         raise RuntimeError(f"{name}: {flipped} faces point into the bone; try another "
                            "--resolution-mm")
-    return mesh
+    return mesh, repaired
 
 
 # --------------------------------------------------------------------------------------------
@@ -348,12 +417,12 @@ def lowest_point_m(mesh: TriMesh, medial: bool) -> np.ndarray:
     return v[np.argmin(v[:, 2])]
 
 
-def highest_plateau_point_m(mesh: TriMesh, medial: bool, spine_half_width_m: float = 0.012):
-    """Highest vertex of the medial or lateral tibial plateau, outside the eminence [m]."""
-    v = mesh.vertices_m
-    side = v[:, 1] > spine_half_width_m if medial else v[:, 1] < -spine_half_width_m
-    v = v[side]
-    return v[np.argmax(v[:, 2])]
+def plateau_point_below_m(tibia: TriMesh, point_m: np.ndarray, radius_m: float = 0.0015):
+    """Highest tibia vertex within ``radius_m`` (horizontally) of ``point_m``: the plateau point
+    under a femoral condyle [m]."""
+    v = tibia.vertices_m
+    near = v[np.hypot(v[:, 0] - point_m[0], v[:, 1] - point_m[1]) < radius_m]
+    return near[np.argmax(near[:, 2])]
 
 
 def _describe(mesh: TriMesh) -> str:
@@ -382,17 +451,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name, field, box in (("femur", femur_field, FEMUR_BOX_MM),
                              ("tibia", tibia_field, TIBIA_BOX_MM)):
         path = args.out / f"{name}.stl"
-        mesh = build_bone(field, box, args.resolution_mm, str(path))
+        mesh, repaired = build_bone(field, box, args.resolution_mm, str(path))
         write_stl(mesh, path)
         meshes[name] = load_mesh(path, "m")  # the written file must pass the reader's checks
-        print(_describe(meshes[name]))
+        print(_describe(meshes[name]) + f", {repaired} grid values changed by topology repair")
     femur, tibia = meshes["femur"], meshes["tibia"]
     f_med, f_lat = lowest_point_m(femur, True), lowest_point_m(femur, False)
-    t_med, t_lat = highest_plateau_point_m(tibia, True), highest_plateau_point_m(tibia, False)
+    t_med, t_lat = plateau_point_below_m(tibia, f_med), plateau_point_below_m(tibia, f_lat)
     centre = (f_med + f_lat + t_med + t_lat) / 4.0
     print(f"femoral condyles' lowest points (mm): medial {np.round(f_med * 1e3, 1).tolist()}, "
           f"lateral {np.round(f_lat * 1e3, 1).tolist()}")
-    print(f"tibial plateaus' highest points (mm): medial {np.round(t_med * 1e3, 1).tolist()}, "
+    print(f"tibial plateau points below them (mm): medial {np.round(t_med * 1e3, 1).tolist()}, "
           f"lateral {np.round(t_lat * 1e3, 1).tolist()}")
     print(f"their mean (the joint centre, ideally the origin): "
           f"{np.round(centre * 1e3, 1).tolist()} mm")

@@ -1,0 +1,276 @@
+"""The composed lab: compiles, steps without warnings, home geometry, determinism, commands,
+torque sensors, hands, the obstacle line follower and the failure path."""
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+from conftest import BONES_DIR
+
+from sim.hands import ProfileError, Push, PushProfile, SurgeonHands
+from sim.obstacle import LineFollower, LineMotion, crossing_line
+from sim.scene import BoneConfig, SceneConfig, build_scene
+from sim.simulation import SimConfig, Simulation, SimulationError, TorqueSensorConfig
+from sim.truth import GroundTruth
+
+FEMUR_PLY = BONES_DIR / "lenhart2015_R_distal_femur.ply"
+
+
+@pytest.fixture(scope="module")
+def lab():
+    return build_scene(SceneConfig())
+
+
+def _no_warnings(data) -> bool:
+    return all(w.number == 0 for w in data.warning)
+
+
+SCENES = {
+    "knee": SceneConfig(),
+    "femur_only": SceneConfig(bone=BoneConfig(parts=("femur",))),
+    "no_lwr4": SceneConfig(with_lwr4=False),
+    "obstacle_sphere": SceneConfig(with_lwr4=False, obstacle_sphere_radius_m=0.03),
+    "near_1m0": SceneConfig(camera_distance_m=1.0),
+    "far_1m2_yawed": SceneConfig(camera_distance_m=1.2, bone_yaw_deg=90.0),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SCENES)
+def test_every_scene_compiles_and_steps_10s_without_warnings(name):
+    scene = build_scene(SCENES[name])
+    sim = Simulation(scene, SimConfig(render=False))
+    while sim.time_s < 10.0 - 1e-9:
+        sim.step()
+    assert _no_warnings(sim.data)
+    assert np.all(np.isfinite(sim.data.qpos))
+
+
+@pytest.mark.skipif(not FEMUR_PLY.exists(), reason="shared bone meshes absent")
+def test_user_mesh_in_mm_builds_like_metres(tmp_path):
+    from sim.meshes import TriMesh, load_mesh, write_stl
+
+    femur = load_mesh(FEMUR_PLY, "m")
+    mm = tmp_path / "femur_mm.stl"
+    write_stl(TriMesh(femur.vertices_m * 1000.0, femur.faces, "mm"), mm)
+    a = build_scene(SceneConfig(bone=BoneConfig(path=FEMUR_PLY, units="m")))
+    b = build_scene(SceneConfig(bone=BoneConfig(path=mm, units="mm")))
+    assert np.allclose(a.target_world_m, b.target_world_m, atol=1e-6)
+
+
+@pytest.mark.parametrize("distance", [1.0, 1.1, 1.2])
+def test_home_camera_looks_at_bone_centre_from_distance(distance):
+    scene = build_scene(SceneConfig(camera_distance_m=distance))
+    sim = Simulation(scene, SimConfig(render=False))
+    truth = GroundTruth(sim)
+    T = truth.T_world_cam
+    v = truth.target_world_m - T[:3, 3]
+    assert np.linalg.norm(v) == pytest.approx(distance, abs=1e-3)
+    optical_axis = -T[:3, 2]
+    assert math.degrees(math.acos(optical_axis @ v / np.linalg.norm(v))) < 0.05
+
+
+def test_home_view_sees_the_bone_in_range(lab):
+    sim = Simulation(lab, SimConfig(resolution=(320, 240)))
+    truth = GroundTruth(sim)
+    seg = truth.segmentation()
+    bone = np.isin(seg, truth.bone_geom_ids())
+    frame = sim.camera.render(sim.data)
+    assert bone.sum() > 300
+    # Silhouette pixels and steep flanks read invalid (grazing incidence, as on the real sensor).
+    assert np.count_nonzero(frame.depth_m[bone]) > 0.7 * bone.sum()
+    sim.close()
+
+
+def test_bad_scene_configs():
+    with pytest.raises(ValueError, match="camera distance 0.5 m is outside the allowed 1.0-1.2 m"):
+        SceneConfig(camera_distance_m=0.5)
+    with pytest.raises(ValueError, match="unknown phantom part 'patella'; allowed: femur, tibia"):
+        BoneConfig(parts=("patella",))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"physics_hz": 0.0}, "physics rate 0.0 Hz must be a positive number"),
+        ({"physics_hz": -5.0}, "physics rate -5.0 Hz must be a positive number"),
+        ({"physics_hz": 250.0}, "physics rate 250.0 Hz is below the allowed 500 Hz"),
+        ({"control_hz": 0.0}, "control rate 0.0 Hz must be a positive number"),
+        ({"control_hz": 300.0}, "control rate 300.0 Hz must divide the physics rate 500.0 Hz"),
+        ({"depth_hz": float("nan")}, "depth rate nan Hz must be a positive number"),
+        ({"depth_hz": 200.0}, "depth rate 200.0 Hz must not exceed the control rate 100.0 Hz"),
+    ],
+)
+def test_bad_sim_configs(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        SimConfig(**kwargs)
+    with pytest.raises(ValueError, match="torque sensor noise -1.0 N\\*m must be a finite number"):
+        TorqueSensorConfig(noise_std_nm=-1.0)
+
+
+def test_clocks(lab):
+    sim = Simulation(lab, SimConfig(render=False))
+    assert sim.model.opt.timestep == pytest.approx(0.002)
+    for _ in range(100):
+        sim.step()
+    assert sim.time_s == pytest.approx(1.0)
+    cfg = SimConfig(physics_hz=1000.0, control_hz=200.0, depth_hz=30.0)
+    assert cfg.substeps == 5
+
+
+def test_depth_clock_runs_at_30hz(lab):
+    sim = Simulation(lab, SimConfig(resolution=(320, 240)))
+    times = []
+    while sim.time_s < 1.0 - 1e-9:
+        sim.step()
+        frame = sim.poll_depth()
+        if frame is not None:
+            times.append(frame.time_s)
+    # Frames are due at k/30 s and delivered at the next control tick (100 Hz): 0.01, 0.04,
+    # 0.07, 0.10, 0.14, ... 1.00 s, i.e. 31 frames in [0, 1] s, 30-40 ms apart.
+    assert len(times) == 31
+    assert np.all((np.diff(times) > 0.03 - 1e-9) & (np.diff(times) < 0.04 + 1e-9))
+    sim.close()
+
+
+def test_deterministic_for_a_seed(lab):
+    def run(seed):
+        sim = Simulation(lab, SimConfig(resolution=(320, 240), seed=seed))
+        sim.command_velocities("iiwa", np.full(7, 0.1))
+        for _ in range(10):
+            sim.step()
+        out = (sim.camera.render(sim.data).depth_m, sim.measured_joint_torques(),
+               sim.data.qpos.copy())
+        sim.close()
+        return out
+
+    a, b, c = run(1), run(1), run(2)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    assert not np.array_equal(a[0], c[0])
+    assert not np.array_equal(a[1], c[1])
+    assert np.array_equal(a[2], c[2])  # physics has no randomness
+
+
+def test_velocity_commands_are_scaled_to_speed_limits_and_clipped_to_joint_limits(lab):
+    sim = Simulation(lab, SimConfig(render=False))
+    arm = sim.arms["iiwa"]
+    qd = np.array([10.0, 0, 0, 0, 0, 0, 5.0])
+    applied = sim.command_velocities("iiwa", qd)
+    assert np.max(np.abs(applied) / arm.max_speed) == pytest.approx(1.0)
+    assert applied[6] / applied[0] == pytest.approx(0.5)  # direction kept
+    sim = Simulation(lab, SimConfig(render=False))
+    q = sim.command_positions("iiwa", arm.limits[:, 1] + 1.0)
+    step = arm.max_speed * sim.config.control_dt_s
+    assert np.all(q <= arm.limits[:, 1])
+    assert np.all(np.abs(q - sim.scene.home_qpos) <= step + 1e-12)
+    for _ in range(2000):
+        sim.command_velocities("iiwa", np.full(7, 1.0))
+        sim.step()
+    q = sim.joint_positions("iiwa")
+    assert np.all(q <= arm.limits[:, 1] + 1e-3)
+    with pytest.raises(ValueError, match="unknown arm 'kuka'; allowed: iiwa, lwr4"):
+        sim.command_velocities("kuka", np.zeros(7))
+    with pytest.raises(ValueError, match="joint velocity command for 'iiwa' must be 7 finite"):
+        sim.command_velocities("iiwa", np.array([np.nan] * 7))
+
+
+def test_torque_sensors_read_drive_torque_with_noise_and_bias(lab):
+    cfg = TorqueSensorConfig(noise_std_nm=0.2, bias_max_nm=0.5)
+    sim = Simulation(lab, SimConfig(render=False, torque_sensor=cfg))
+    for _ in range(50):
+        sim.step()
+    clean = sim.data.sensordata[sim.arms["iiwa"].torque_sensor_adr].copy()
+    # At rest, the drives hold gravity: compare with the model's gravity torque.
+    mujoco.mj_forward(sim.model, sim.data)
+    gravity = sim.data.qfrc_bias[sim.arms["iiwa"].dof_adr]
+    assert np.allclose(clean, gravity, atol=0.05)
+    samples = np.array([sim.measured_joint_torques() for _ in range(2000)])
+    assert np.allclose(samples.mean(axis=0) - clean, sim.torque_bias_nm, atol=0.03)
+    assert np.all(np.abs(sim.torque_bias_nm) <= 0.5)
+    assert np.allclose(samples.std(axis=0), 0.2, rtol=0.1)
+
+
+def test_hands_push_moves_arm_and_shows_in_torque_sensors(lab):
+    sim = Simulation(lab, SimConfig(render=False,
+                                    torque_sensor=TorqueSensorConfig(0.0, 0.0)))
+    for _ in range(20):
+        sim.step()
+    before = sim.measured_joint_torques()
+    profile = PushProfile("test", (Push("link4", 0.0, 5.0, (0.0, 30.0, 0.0), ramp_s=0.05),))
+    hands = SurgeonHands(sim, profile)
+    sim.add_agent(hands)
+    for _ in range(30):
+        sim.step()
+    after = sim.measured_joint_torques()
+    assert np.max(np.abs(after - before)) > 5.0  # the servos resist the push
+    assert np.any(sim.data.xfrc_applied[:, :3] != 0)
+    with pytest.raises(ProfileError, match="unknown link 'link9' in push profile; allowed: link1"):
+        SurgeonHands(sim, PushProfile("x", (Push("link9", 0, 1, (1.0, 0, 0)),)))
+
+
+def test_push_profile_validation(tmp_path):
+    with pytest.raises(ProfileError, match=r"p: pushes\[0\]: missing field 'link'"):
+        PushProfile.from_dict({"pushes": [{"start_s": 0}]}, source="p")
+    with pytest.raises(ProfileError, match=r"force_world_n must be 3 finite numbers"):
+        PushProfile.from_dict({"pushes": [{"link": "link4", "start_s": 0, "duration_s": 1,
+                                           "force_world_n": [1, 2]}]}, source="p")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ProfileError, match="is not valid JSON"):
+        PushProfile.load(bad)
+
+
+def test_obstacle_reaches_through_line_of_sight_and_follows_line_within_2mm(lab):
+    sim = Simulation(lab, SimConfig(render=False))
+    truth = GroundTruth(sim)
+    start, end = crossing_line(truth.target_world_m, truth.T_world_cam[:3, 3], 0.25)
+    # The crossing point is inside the sensor's range: >= 0.8 m from the camera.
+    mid = 0.5 * (start + end)
+    assert np.linalg.norm(mid - truth.T_world_cam[:3, 3]) >= 0.8
+    motion = LineMotion(tuple(start), tuple(end), 0.4, start_delay_s=0.2)
+    follower = LineFollower(sim, motion, 2.5)
+    sim.add_agent(follower)
+    worst, closest_los = 0.0, np.inf
+    a = truth.T_world_cam[:3, 3] - truth.target_world_m
+    a_hat = a / np.linalg.norm(a)
+    while sim.time_s < 2.5:
+        sim.step()
+        tip = truth.obstacle_tip_world_m
+        worst = max(worst, motion.distance_to_line_m(tip))
+        b = tip - truth.target_world_m
+        closest_los = min(closest_los, np.linalg.norm(b - (b @ a_hat) * a_hat))
+    assert np.linalg.norm(tip - end) < 2e-3  # it got to the end
+    assert worst < 2e-3
+    assert closest_los < 5e-3  # it really crossed the line of sight
+    assert not truth.arm_contacts()
+
+
+def test_line_motion_profile():
+    m = LineMotion((0, 0, 0), (0.6, 0, 0), 0.4, start_delay_s=0.5, accel_mps2=2.0)
+    assert m.travel_s == pytest.approx(0.6 / 0.4 + 0.2)
+    assert np.allclose(m.position(0.0), 0) and np.allclose(m.position(0.5), 0)
+    assert np.allclose(m.position(10.0), [0.6, 0, 0])
+    v = (m.position(1.2) - m.position(1.19)) / 0.01
+    assert v[0] == pytest.approx(0.4, rel=1e-6)
+    pp = LineMotion((0, 0, 0), (0.6, 0, 0), 0.4, start_delay_s=0.0, ping_pong=True)
+    assert np.allclose(pp.position(pp.travel_s * 1.5), [0.3, 0, 0])
+    with pytest.raises(ValueError, match="obstacle speed 0.0 m/s is outside the allowed"):
+        LineMotion((0, 0, 0), (1, 0, 0), 0.0)
+
+
+def test_nan_stops_the_run(lab):
+    sim = Simulation(lab, SimConfig(render=False))
+    sim.inject_fault(0.05)
+    with pytest.raises(SimulationError, match="physics diverged at t=0.050 s"):
+        for _ in range(20):
+            sim.step()
+
+
+def test_ground_truth_bone_can_move(lab):
+    sim = Simulation(lab, SimConfig(render=False))
+    truth = GroundTruth(sim)
+    T = truth.T_world_bone.copy()
+    T[:3, 3] += [0.01, 0.02, 0.0]
+    truth.set_bone_pose(T)
+    assert np.allclose(truth.T_world_bone, T)
