@@ -7,15 +7,36 @@ Exit codes: 0 success; 1 the run failed (physics diverged), its recording is kep
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 
 import sim  # noqa: F401  (chooses the OpenGL backend before mujoco is imported)
-from scenarios import common, export_scene, scene_demo
+from scenarios import common
 from sim.gl import RenderBackendError
 from sim.simulation import SimulationError
 
-SCENARIOS = [scene_demo, export_scene]
+# Subcommand modules, in the order `regassist --help` lists them. Each has NAME, HELP,
+# add_arguments(parser) and run(args) -> summary dict. Heavy imports (open3d) stay inside run().
+SCENARIO_MODULES = (
+    "scenarios.scene_demo",
+    "scenarios.export_scene",
+    "scenarios.register",
+    "scenarios.calibrate",
+    "scenarios.paper_sim_cli",
+    "scenarios.handguide",
+)
+
+
+def _scenario_modules() -> list:
+    mods = []
+    for name in SCENARIO_MODULES:
+        try:
+            mods.append(importlib.import_module(name))
+        except ModuleNotFoundError as err:
+            if err.name != name:  # a real missing dependency inside the module
+                raise
+    return mods
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -26,10 +47,13 @@ class OneLineParser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog="regassist", description=__doc__.splitlines()[0])
+    parser = OneLineParser(
+        prog="regassist",
+        description="MuJoCo testbed for a smart registration assistant (Liu et al., CAOS 2017).",
+        epilog="Exit codes: 0 ok, 1 run failed (recording kept), 2 bad input, 3 no OpenGL.")
     sub = parser.add_subparsers(dest="scenario", metavar="SCENARIO", parser_class=OneLineParser)
     sub.required = True
-    for mod in SCENARIOS:
+    for mod in _scenario_modules():
         p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.__doc__)
         mod.add_arguments(p)
         p.set_defaults(_module=mod)
