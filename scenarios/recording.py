@@ -258,13 +258,19 @@ def rrd_times(path: Path | str, entity_path: str, timeline: str = TIMELINE) -> n
 # --- Blueprint -----------------------------------------------------------------------------------
 
 
-def default_blueprint(plots: Sequence[str] = ()) -> rrb.Blueprint:
+def default_blueprint(
+    plots: Sequence[str] = (),
+    *,
+    eye_position_m: Sequence[float] | None = None,
+    look_target_m: Sequence[float] | None = None,
+) -> rrb.Blueprint:
     """3D view of `world` (left, 2/3 wide), depth image (top right), time series (bottom right).
 
     `plots`: plot names (as given to `log_scalars`), one time-series view each, stacked, so that
     quantities with different units do not share an axis; empty -> one view of all `plots/**`.
     The 3D view leaves out the depth image: rerun would back-project all of its pixels, which
-    `world/camera/points` already shows (subsampled).
+    `world/camera/points` already shows (subsampled). ``eye_position_m``/``look_target_m`` (world
+    [m]) set the 3D view's initial eye; the side panels start collapsed so the views get the room.
     """
     if isinstance(plots, str):
         raise ValueError(f"plots must be a sequence of plot names, got the string {plots!r}")
@@ -277,13 +283,18 @@ def default_blueprint(plots: Sequence[str] = ()) -> rrb.Blueprint:
         rrb.Vertical(*series) if len(series) > 1 else series[0],
         row_shares=[1, 1],
     )
+    eye = None
+    if eye_position_m is not None and look_target_m is not None:
+        eye = rrb.EyeControls3D(position=list(eye_position_m), look_target=list(look_target_m),
+                                eye_up=[0.0, 0.0, 1.0])
     scene = rrb.Spatial3DView(
-        origin=WORLD, contents=["+ $origin/**", f"- {CAMERA_DEPTH}"], name="scene"
+        origin=WORLD, contents=["+ $origin/**", f"- {CAMERA_DEPTH}"], name="scene",
+        eye_controls=eye,
     )
     return rrb.Blueprint(
         rrb.Horizontal(scene, right, column_shares=[2, 1]),
         rrb.TimePanel(timeline=TIMELINE),
-        collapse_panels=False,
+        collapse_panels=True,
     )
 
 
@@ -587,8 +598,15 @@ class Recorder:
         points_cam: np.ndarray | None = None,
         *,
         max_points: int = 50_000,
+        depth_downsample: int = 1,
     ) -> None:
         """Log the camera pose, its intrinsics, a depth image and a camera-frame point cloud.
+
+        The depth image is stored as uint16 millimetres (``meter=1000``): half the size of float32
+        metres and 1 mm resolution, finer than the sensor noise at 0.8 m. ``depth_downsample`` k
+        keeps every k-th pixel in both directions (the logged Pinhole then describes the smaller
+        image), which is what keeps a 640x480 recording small; the full-resolution data is what
+        perception used, the recording is for looking at.
 
         `T_world_cam` (4, 4) maps camera-frame C coordinates (MuJoCo convention: x right, y up,
         looking along -z) to world. `depth_m` (height, width) [m], 0 = invalid, row 0 at the TOP
@@ -606,6 +624,8 @@ class Recorder:
             raise ValueError(f"fovy_deg must be in (0, 180), got {fovy_deg!r}")
         if max_points < 1:
             raise ValueError(f"max_points must be >= 1, got {max_points!r}")
+        if not (isinstance(depth_downsample, (int, np.integer)) and depth_downsample >= 1):
+            raise ValueError(f"depth_downsample must be an integer >= 1, got {depth_downsample!r}")
         depth = None
         if depth_m is not None:
             depth = np.asarray(depth_m, dtype=np.float32)
@@ -623,6 +643,10 @@ class Recorder:
                 points = points[np.isfinite(points).all(axis=1)]
             if len(points) > max_points:
                 points = np.ascontiguousarray(points[:: math.ceil(len(points) / max_points)])
+        k = int(depth_downsample)
+        if depth is not None and k > 1:
+            depth = depth[::k, ::k]
+            width, height = depth.shape[1], depth.shape[0]
         self._set_time(sim_time_s)
         self._log(CAMERA, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         key = (int(width), int(height), float(fovy_deg))
@@ -640,7 +664,8 @@ class Recorder:
             )
             self._pinhole_key = key
         if depth is not None:
-            self._log(CAMERA_DEPTH, rr.DepthImage(depth, meter=1.0))
+            depth_mm = np.minimum(np.rint(depth * 1000.0), 65535).astype(np.uint16)
+            self._log(CAMERA_DEPTH, rr.DepthImage(depth_mm, meter=1000.0))
         if points is not None:
             self._log(CAMERA_POINTS, rr.Points3D(points))
 

@@ -200,7 +200,8 @@ def compose(cfg: SceneConfig) -> tuple[mjcf.RootElement, TriMesh, np.ndarray, np
     root.visual.quality.shadowsize = 0  # colour renders stay cheap; depth does not need shadows
     root.asset.add("texture", name="grid", type="2d", builtin="checker", width=256, height=256,
                    rgb1=[0.32, 0.34, 0.36], rgb2=[0.28, 0.30, 0.32])
-    root.asset.add("material", name="floor", texture="grid", texrepeat=[6, 6])
+    root.asset.add("material", name="floor", texture="grid", texrepeat=[6, 6],
+                   rgba=[0.45, 0.47, 0.5, 1.0])  # also the colour Rerun shows (no textures)
     root.asset.add("material", name="bone", rgba=[0.89, 0.85, 0.74, 1.0], specular=0.2)
     wb = root.worldbody
     wb.add("light", name="top", pos=[0.6, 0, 2.5], dir=[0, 0, -1], directional=True,

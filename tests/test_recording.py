@@ -307,7 +307,8 @@ def test_camera_pinhole_depth_and_points(recorded):
     [(_, xyz)] = _rows(path, R.CAMERA_PINHOLE, "Pinhole:camera_xyz")
     assert xyz == [[d.value for d in rr.ViewCoordinates.RUB.coordinates]]  # Right, Up, Back
     meters = _rows(path, R.CAMERA_DEPTH, "DepthImage:meter")
-    assert len(meters) == len(frames) and all(m == [1.0] for _, m in meters)
+    # Depth is stored as uint16 millimetres.
+    assert len(meters) == len(frames) and all(m == [1000.0] for _, m in meters)
     # Camera pose on the timeline.
     mats = _rows(path, R.CAMERA, "Transform3D:mat3x3")
     np.testing.assert_allclose(
@@ -532,3 +533,14 @@ def test_save_and_stream_to_a_viewer_at_once(tmp_path):
         np.testing.assert_allclose(R.rrd_times(path, R.plot_path("x")), [0.0, 0.1, 0.2, 0.3, 0.4])
     finally:
         server.disconnect()
+
+
+def test_depth_downsample_shrinks_image_and_pinhole(tmp_path):
+    path = tmp_path / "ds.rrd"
+    with R.Recorder("ds", save_path=path) as rec:
+        depth = np.full((12, 16), 1.234, dtype=np.float32)
+        rec.log_camera(0.0, np.eye(4), 16, 12, 45.0, depth, None, depth_downsample=2)
+        with pytest.raises(ValueError, match="depth_downsample must be an integer >= 1, got 0"):
+            rec.log_camera(0.0, np.eye(4), 16, 12, 45.0, depth, None, depth_downsample=0)
+    [(_, res)] = _rows(path, R.CAMERA_PINHOLE, "Pinhole:resolution")
+    assert res == [[8, 6]]
