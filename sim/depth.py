@@ -7,6 +7,7 @@ Pixel (u, v) has its centre at (u + 0.5, v + 0.5); row v = 0 is the top of the i
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -78,33 +79,64 @@ def backproject(depth_m: np.ndarray, rays: np.ndarray, organized: bool = False) 
         pts[depth_m <= 0] = np.nan
         return pts
     valid = depth_m > 0
-    return rays[valid] * depth_m[valid][:, None]
+    z = depth_m[valid].astype(np.float32, copy=False)
+    out = np.empty((z.size, 3), dtype=np.float32)
+    # Per-component masks are ~4x faster than gathering (N, 3) rows with a 2-D mask.
+    np.multiply(rays[..., 0][valid], z, out=out[:, 0])
+    np.multiply(rays[..., 1][valid], z, out=out[:, 1])
+    np.multiply(rays[..., 2][valid], z, out=out[:, 2])
+    return out
 
 
 def incidence_angle_rad(depth_m: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
     """Angle [rad] between each pixel's viewing ray and the surface normal (float32, NaN on the
-    one-pixel border), from central differences of the depth image alone.
+    one-pixel border); see :func:`incidence_cos`."""
+    return np.arccos(incidence_cos(depth_m, intrinsics))
 
-    With p(u, v) = z(u, v) r(u, v) and r = (a, b, −1), the normal n = ∂p/∂u × ∂p/∂v gives
-    cos θ = (z/f) / (|m| |r|) with m = (−z_u, z_v, −a z_u + b z_v − z/f); no point image is needed,
-    which keeps this at a few ms for 640×480.
-    """
+
+def incidence_cos(depth_m: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """Cosine of the incidence angle per pixel (float32, NaN on the one-pixel border), from
+    central differences of the depth image alone; see :func:`incidence_cos2`."""
+    return np.sqrt(incidence_cos2(depth_m, intrinsics))
+
+
+@functools.lru_cache(maxsize=8)
+def _ray_terms(intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(a, b, |r|²·f²) on the interior pixels, cached per camera mode."""
     k = intrinsics
     f = np.float32(k.fx)
-    z = depth_m.astype(np.float32, copy=False)
     a = ((np.arange(1, k.width - 1, dtype=np.float32) + 0.5 - k.cx) / f)[None, :]
     b = (-(np.arange(1, k.height - 1, dtype=np.float32) + 0.5 - k.cy) / f)[:, None]
+    r2f2 = (a * a + b * b + np.float32(1.0)) * f * f
+    return a, b, r2f2
+
+
+def incidence_cos2(depth_m: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """cos² of the incidence angle per pixel (float32, NaN on the one-pixel border).
+
+    With p(u, v) = z(u, v) r(u, v) and r = (a, b, −1), the normal n = ∂p/∂u × ∂p/∂v gives
+    cos θ = (z/f) / (|m| |r|) with m = (−z_u, z_v, −a z_u + b z_v − z/f). Squared, no square
+    root or arccos is needed for the validity test, which keeps this at a few ms for 640×480.
+    """
+    a, b, r2f2 = _ray_terms(intrinsics)
+    f = np.float32(intrinsics.fx)
+    z = depth_m.astype(np.float32, copy=False)
     zc = z[1:-1, 1:-1]
-    zu = 0.5 * (z[1:-1, 2:] - z[1:-1, :-2])
-    zv = 0.5 * (z[2:, 1:-1] - z[:-2, 1:-1])
-    m3 = b * zv - a * zu - zc / f
-    norm_m = np.sqrt(zu * zu + zv * zv + m3 * m3)
-    norm_r = np.sqrt(a * a + b * b + 1.0)
+    zu = z[1:-1, 2:] - z[1:-1, :-2]  # 2 z_u
+    zv = z[2:, 1:-1] - z[:-2, 1:-1]  # 2 z_v
+    m3 = b * zv
+    m3 -= a * zu
+    m3 -= (np.float32(2.0) / f) * zc  # 2 m_3
+    m2 = zu * zu
+    m2 += zv * zv
+    m2 += m3 * m3  # 4 |m|²
+    num = zc * zc
+    num *= np.float32(4.0)  # 4 z²
+    cos2 = np.full(z.shape, np.nan, dtype=np.float32)
     with np.errstate(invalid="ignore", divide="ignore"):
-        cos_t = np.clip((zc / f) / (norm_m * norm_r), 0.0, 1.0)
-    theta = np.full(z.shape, np.nan, dtype=np.float32)
-    theta[1:-1, 1:-1] = np.arccos(cos_t)
-    return theta
+        np.divide(num, m2 * r2f2, out=cos2[1:-1, 1:-1])
+    np.minimum(cos2, np.float32(1.0), out=cos2)
+    return cos2
 
 
 @dataclass(frozen=True)
@@ -161,9 +193,13 @@ class NoiseModel:
         z = depth_m.astype(np.float32, copy=True)
         out_of_range = (z < p.range_min_m) | (z > p.range_max_m)
         if p.enabled:
-            theta = incidence_angle_rad(z, intrinsics)
-            grazing = theta > np.float32(math.radians(p.grazing_max_deg))
-            z += p.sigma_m(z, theta) * self._rng.standard_normal(z.shape, dtype=np.float32)
-            out_of_range |= grazing
+            cos2 = incidence_cos2(z, intrinsics)
+            with np.errstate(invalid="ignore"):
+                out_of_range |= cos2 < np.float32(math.cos(math.radians(p.grazing_max_deg)) ** 2)
+                # The angular term is below 10 µm under 20°: evaluate it only where it matters.
+                oblique = cos2 < np.float32(math.cos(math.radians(20.0)) ** 2)
+            sigma = p.sigma_m(z)
+            sigma[oblique] = p.sigma_m(z[oblique], np.arccos(np.sqrt(cos2[oblique])))
+            z += sigma * self._rng.standard_normal(z.shape, dtype=np.float32)
         z[out_of_range] = 0.0
         return z

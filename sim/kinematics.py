@@ -80,3 +80,15 @@ class ArmModel:
         d.qacc[: self.n] = qddot
         mujoco.mj_inverse(self.model, d)
         return d.qfrc_inverse[: self.n] + d.qfrc_passive[: self.n]
+
+    def passive_torques(self, qdot: np.ndarray) -> np.ndarray:
+        """Passive joint torques [N·m] of the model at joint velocities q̇ [rad/s]: the MJCF's
+        viscous joint damping, ``-D q̇`` (the iiwa file has no joint springs). MuJoCo applies it
+        beside the actuator, so a drive-side torque sensor (``jointactuatorfrc``) reads the
+        drive overcoming it: the drive torque the model predicts is
+        ``inverse_dynamics(q, q̇, q̈) - passive_torques(q̇)``."""
+        qdot = np.asarray(qdot, dtype=float)
+        if qdot.shape != (self.n,) or not np.all(np.isfinite(qdot)):
+            raise ValueError(f"joint velocities must be {self.n} finite values, got shape "
+                             f"{qdot.shape}")
+        return -self.model.dof_damping[: self.n] * qdot

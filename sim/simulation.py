@@ -59,6 +59,14 @@ class SimConfig:
     depth_noise: XtionNoise = field(default_factory=XtionNoise)
     torque_sensor: TorqueSensorConfig = field(default_factory=TorqueSensorConfig)
     render: bool = True
+    interpolate_commands: bool = False
+    """Ramp the servo targets linearly across the physics substeps of a control period (as a
+    real robot's joint interpolator does with 100 Hz set-points) instead of holding each new
+    target from the period's first substep. Off by default (the original behaviour). With a
+    held target the stiff servos see a staircase, and the drive torque sampled at the end of a
+    period is low by about kp * qdot * dt / 2 (measured: 0.73-0.80 of that, e.g. 5.9 N*m on
+    joint 1 at 0.1 rad/s), which torque-sensing admittance would read as an external push; with
+    interpolation the error is < 0.02 N*m (docs/admittance.md)."""
 
     def __post_init__(self) -> None:
         _positive("physics rate", self.physics_hz, "Hz")
@@ -173,6 +181,7 @@ class Simulation:
         self._depth_seed = int(rng.integers(2**31))
         for arm in self.arms.values():
             arm.target_q = self.data.qpos[arm.qpos_adr].copy()
+        self._ctrl_prev = self.data.ctrl.copy()
         self._next_depth_s = 0.0
         self._frames = 0
         self._steps = 0
@@ -250,8 +259,17 @@ class Simulation:
         """Advance one control period (``substeps`` physics steps)."""
         for agent in self._agents:
             agent.apply(self)
-        for _ in range(self.config.substeps):
-            mujoco.mj_step(self.model, self.data)
+        n = self.config.substeps
+        if self.config.interpolate_commands:
+            start, end = self._ctrl_prev, self.data.ctrl.copy()
+            for i in range(n):
+                self.data.ctrl[:] = start + (end - start) * ((i + 1) / n)
+                mujoco.mj_step(self.model, self.data)
+            self._ctrl_prev = end
+        else:
+            for _ in range(n):
+                mujoco.mj_step(self.model, self.data)
+            self._ctrl_prev = self.data.ctrl.copy()
         self._steps += 1
         if self._fault_at_s is not None and self.data.time >= self._fault_at_s:
             self.data.qacc[:] = np.nan

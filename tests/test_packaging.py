@@ -1,0 +1,23 @@
+"""What the install must provide on a bare machine."""
+
+import importlib.metadata as md
+
+from perception._open3d import o3d
+
+
+def test_open3d_imports_with_bundled_libusb():
+    # The machine has no system libusb-1.0.so.0; perception._open3d preloads the wheel's copy.
+    assert o3d().__version__.startswith("0.20")
+
+
+def test_dependencies_are_pinned_to_minor_versions():
+    reqs = md.requires("regassist") or []
+    core = [r for r in reqs if "extra ==" not in r]
+    for name in ("mujoco", "dm-control", "mink", "rerun-sdk"):
+        (spec,) = [r for r in core if r.split("~=")[0].split(">")[0].strip() == name]
+        assert "~=" in spec, spec
+
+
+def test_console_script_is_installed():
+    eps = md.entry_points(group="console_scripts")
+    assert any(ep.name == "regassist" and ep.value == "scenarios.cli:main" for ep in eps)
