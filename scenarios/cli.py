@@ -25,6 +25,9 @@ SCENARIO_MODULES = (
     "scenarios.calibrate",
     "scenarios.paper_sim_cli",
     "scenarios.handguide",
+    "scenarios.lab",
+    "scenarios.sweep",
+    "scenarios.reproduce",
 )
 
 
@@ -63,13 +66,22 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    passthrough: list[str] = []
+    if argv[:1] == ["sweep"] and "--" in argv:  # options after -- go to every swept run
+        cut = argv.index("--")
+        argv, passthrough = argv[:cut], argv[cut + 1:]
     args = parser.parse_args(argv)
+    args.rest = passthrough
     prog = f"regassist {args.scenario}"
     try:
         summary = args._module.run(args)
     except RenderBackendError as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
         return 3
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; finished results are kept", file=sys.stderr)
+        return 130
     except SimulationError as err:
         print(f"{prog}: error: {err} (recording so far kept)", file=sys.stderr)
         return 1

@@ -1,0 +1,410 @@
+"""``regassist sweep SCENARIO``: run a scenario over a grid of its own parameters.
+
+Each grid axis names one of the scenario's options and a list of values (comma list, or
+``start:stop:step`` inclusive of stop). Runs go to local worker processes (``--jobs``) or to a Ray
+cluster (``--backend ray``). Every run keeps its summary (``summary.json``) and recording
+(``run.rrd``) under ``OUT/runs/<run id>/``; one row per result is appended to ``OUT/results.csv``
+as each run finishes (and ``results.parquet`` is written when pyarrow is installed). Re-running
+with the same ``--out`` skips runs that finished successfully, so an interrupted sweep resumes;
+failed runs are recorded with their error, do not stop the others, and are retried on resume.
+
+Scenario options that are not swept follow ``--`` and apply to every run, e.g.
+
+    regassist sweep paper-sim --seeds 0:4:1 --jobs 2 --out out/sweep -- --mode kinematic
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+import sys
+import time
+import traceback
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+NAME = "sweep"
+HELP = "run a scenario over a grid of its parameters, in parallel, resumable"
+
+# Grid shortcuts: sweep option -> the scenario option each value is passed to.
+AXES = {
+    "obstacle_speeds": "--obstacle-speed",
+    "planners": "--planners",
+    "crossing_offsets_m": "--crossing-offset-m",
+    "seeds": "--seed",
+}
+SWEEPABLE = ("lab", "paper-sim", "scene", "handguide", "register")
+RESULT_FIELDS = ("run_id", "status", "error", "run_wall_time_s")
+
+
+def parse_values(text: str, name: str) -> list[str]:
+    """'0.1,0.2' or '0.1:0.4:0.1' (stop included) -> list of value strings."""
+    text = text.strip()
+    if not text:
+        raise ValueError(f"--{name} is empty; give a comma list or start:stop:step")
+    if ":" in text:
+        parts = text.split(":")
+        if len(parts) != 3:
+            raise ValueError(f"--{name} '{text}' must be start:stop:step")
+        try:
+            start, stop, step = (float(p) for p in parts)
+        except ValueError:
+            raise ValueError(f"--{name} '{text}' has a value that is not a number") from None
+        if not (math.isfinite(step) and step > 0) or stop < start:
+            raise ValueError(f"--{name} '{text}': step must be > 0 and stop >= start")
+        n = int(math.floor((stop - start) / step + 1e-9)) + 1
+        if n > 10_000:
+            raise ValueError(f"--{name} '{text}' makes {n} values; at most 10000 are allowed")
+        values = [start + i * step for i in range(n)]
+        as_int = all(float(v).is_integer() for v in (start, step))
+        return [str(int(round(v))) if as_int else f"{v:.10g}" for v in values]
+    values = [v.strip() for v in text.split(",")]
+    if any(not v for v in values):
+        raise ValueError(f"--{name} '{text}' has an empty entry")
+    return values
+
+
+@dataclass(frozen=True)
+class Run:
+    """One point of the grid: the scenario's argv and a stable id derived from it."""
+
+    scenario: str
+    params: tuple[tuple[str, str], ...]  # (scenario option, value), in axis order
+    fixed: tuple[str, ...]
+
+    @property
+    def argv(self) -> list[str]:
+        out = [self.scenario]
+        for opt, value in self.params:
+            out += [opt, value]
+        return out + list(self.fixed)
+
+    @property
+    def run_id(self) -> str:
+        key = json.dumps([self.scenario, self.params, self.fixed])
+        label = "_".join(f"{o.lstrip('-')}={v}" for o, v in self.params)
+        digest = hashlib.sha1(key.encode()).hexdigest()[:8]
+        safe = "".join(c if c.isalnum() or c in "=._-" else "-" for c in label)[:80]
+        return f"{safe}_{digest}" if safe else digest
+
+
+def build_grid(scenario: str, axes: list[tuple[str, list[str]]], fixed: list[str]) -> list[Run]:
+    runs = [Run(scenario, (), tuple(fixed))]
+    for opt, values in axes:
+        runs = [Run(scenario, r.params + ((opt, v),), r.fixed) for r in runs for v in values]
+    return runs
+
+
+def validate_grid(runs: list[Run]) -> None:
+    """Parse every run's argv with the scenario's own parser, before anything starts."""
+    from scenarios.cli import build_parser
+
+    parser = build_parser()
+    for run in runs:
+        captured = io.StringIO()
+        try:
+            with contextlib.redirect_stderr(captured):
+                args = parser.parse_args(run.argv)
+        except SystemExit:
+            why = captured.getvalue().strip().split(": error: ")[-1]
+            raise ValueError(f"the scenario refused its options for run {run.run_id}: {why} "
+                             f"({' '.join(run.argv)})") from None
+        check = getattr(args._module, "validate", None)
+        if check is not None:
+            check(args)
+
+
+def _flatten(summary: dict) -> list[dict]:
+    """One row per result: a summary with a list of per-planner 'runs' or per-case 'cases'
+    becomes one row each, with the run-level scalars repeated."""
+    scalars = {k: v for k, v in summary.items() if isinstance(v, (int, float, str, bool))
+               or v is None}
+    for key in ("runs", "cases"):
+        items = summary.get(key)
+        if isinstance(items, list) and items and all(isinstance(i, dict) for i in items):
+            return [{**scalars, **{k: v for k, v in item.items()
+                                   if isinstance(v, (int, float, str, bool)) or v is None}}
+                    for item in items]
+    return [scalars]
+
+
+def run_one(argv: list[str], run_dir: str) -> dict:
+    """Run one scenario in this process; never raises (errors come back in the result)."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    import sim  # noqa: F401  (GL backend first)
+    from scenarios.cli import build_parser
+
+    run_dir_p = Path(run_dir)
+    run_dir_p.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    try:
+        full = list(argv)
+        parser = build_parser()
+        ns = parser.parse_args(full)
+        if hasattr(ns, "save") and not getattr(ns, "save", None):
+            full += ["--save", str(run_dir_p / "run.rrd")]
+            ns = parser.parse_args(full)
+        summary = ns._module.run(ns)
+        (run_dir_p / "summary.json").write_text(json.dumps(summary, default=str))
+        return {"status": "ok", "summary": summary, "error": "",
+                "wall_time_s": time.perf_counter() - t0}
+    except BaseException as err:  # noqa: BLE001 - a failed run must not stop the sweep
+        if isinstance(err, KeyboardInterrupt):
+            raise
+        msg = f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+        (run_dir_p / "error.txt").write_text(traceback.format_exc())
+        return {"status": "failed", "summary": {}, "error": msg,
+                "wall_time_s": time.perf_counter() - t0}
+
+
+class ResultsTable:
+    """``results.csv``: appended and flushed row by row, so an interrupted sweep keeps every
+    finished result. The header grows when later runs add fields (the file is rewritten)."""
+
+    def __init__(self, path: Path, param_fields: list[str]) -> None:
+        self.path = path
+        self.rows: list[dict] = []
+        self.fields = list(RESULT_FIELDS) + param_fields
+        if path.exists():
+            with path.open(newline="") as f:
+                reader = csv.DictReader(f)
+                self.rows = list(reader)
+                for name in reader.fieldnames or []:
+                    if name not in self.fields:
+                        self.fields.append(name)
+
+    def finished_ids(self) -> set[str]:
+        return {r["run_id"] for r in self.rows if r.get("status") == "ok"}
+
+    def add(self, rows: list[dict]) -> None:
+        new_fields = [k for r in rows for k in r if k not in self.fields]
+        for k in dict.fromkeys(new_fields):
+            self.fields.append(k)
+        done_ids = {r["run_id"] for r in rows}
+        # A retried run replaces its earlier failure.
+        kept = [r for r in self.rows if r["run_id"] not in done_ids]
+        replaced = len(kept) != len(self.rows)
+        self.rows = kept + rows
+        if new_fields or replaced:
+            self._rewrite()
+        else:
+            exists = self.path.exists()
+            with self.path.open("a", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=self.fields, extrasaction="ignore")
+                if not exists:
+                    w.writeheader()
+                w.writerows(rows)
+                f.flush()
+                os.fsync(f.fileno())
+
+    def _rewrite(self) -> None:
+        tmp = self.path.with_suffix(".csv.tmp")
+        with tmp.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=self.fields, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(self.rows)
+        tmp.replace(self.path)
+
+    def write_parquet(self) -> Path | None:
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            return None
+        cols = {k: [_typed(r.get(k)) for r in self.rows] for k in self.fields}
+        table = pa.table({k: pa.array([None if v == "" else v for v in vals])
+                          if _uniform(vals) else pa.array([str(v) for v in vals])
+                          for k, vals in cols.items()})
+        path = self.path.with_suffix(".parquet")
+        pq.write_table(table, path)
+        return path
+
+
+def _typed(v):
+    if not isinstance(v, str):
+        return v
+    try:
+        return int(v)
+    except ValueError:
+        pass
+    try:
+        return float(v)
+    except ValueError:
+        return v
+
+
+def _uniform(vals: list) -> bool:
+    kinds = {type(v) for v in vals if v not in ("", None)}
+    return len(kinds) <= 1 or kinds <= {int, float}
+
+
+class Progress:
+    """A one-line progress bar on stderr (stdout is reserved for --json)."""
+
+    def __init__(self, total: int, skipped: int) -> None:
+        self.total, self.done, self.failed = total, skipped, 0
+        self.t0 = time.perf_counter()
+        self.started = skipped
+        self._draw()
+
+    def update(self, failed: bool) -> None:
+        self.done += 1
+        self.failed += int(failed)
+        self._draw()
+
+    def _draw(self) -> None:
+        frac = self.done / self.total if self.total else 1.0
+        n = int(30 * frac)
+        ran = self.done - self.started
+        eta = ""
+        if ran:
+            rate = (time.perf_counter() - self.t0) / ran
+            eta = f" eta {rate * (self.total - self.done):5.0f}s"
+        sys.stderr.write(f"\r[{'#' * n}{'.' * (30 - n)}] {self.done}/{self.total}"
+                         f" failed {self.failed}{eta}  ")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        sys.stderr.write("\n")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("target", metavar="SCENARIO", choices=SWEEPABLE,
+                   help=f"scenario to sweep: {', '.join(SWEEPABLE)}")
+    p.add_argument("--out", type=Path, required=True, help="output folder (resumable)")
+    p.add_argument("--obstacle-speeds", help="values for --obstacle-speed [m/s]")
+    p.add_argument("--planners", help="values for --planners (one planner per run)")
+    p.add_argument("--crossing-offsets-m", help="values for --crossing-offset-m [m]")
+    p.add_argument("--seeds", help="values for --seed")
+    p.add_argument("--grid", action="append", default=[], metavar="OPTION=VALUES",
+                   help="any other scenario option, e.g. --grid speed-ratios=1.2,1.5")
+    p.add_argument("--jobs", type=int, default=1, help="local worker processes (default 1)")
+    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--ray-address", default=None,
+                   help="Ray cluster address (default: start a local Ray instance)")
+    p.add_argument("--metric", default=None,
+                   help="metric plotted against obstacle speed (default: the scenario's main one)")
+    p.add_argument("--json", action="store_true", help="print the sweep summary as one JSON line")
+
+
+def _axes(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
+    axes = []
+    for attr, opt in AXES.items():
+        text = getattr(args, attr)
+        if text is not None:
+            axes.append((opt, parse_values(text, attr.replace("_", "-"))))
+    for g in args.grid:
+        if "=" not in g:
+            raise ValueError(f"--grid '{g}' must be OPTION=VALUES")
+        name, text = g.split("=", 1)
+        opt = "--" + name.lstrip("-")
+        axes.append((opt, parse_values(text, name.lstrip("-"))))
+    seen = [o for o, _ in axes]
+    dup = {o for o in seen if seen.count(o) > 1}
+    if dup:
+        raise ValueError(f"option {sorted(dup)[0]} is swept twice")
+    return axes
+
+
+def run(args: argparse.Namespace) -> dict:
+    if args.jobs < 1:
+        raise ValueError(f"--jobs {args.jobs} must be >= 1")
+    fixed = list(getattr(args, "rest", []))
+    runs = build_grid(args.target, _axes(args), fixed)
+    validate_grid(runs)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    table = ResultsTable(out / "results.csv", [o.lstrip("-") for o, _ in runs[0].params])
+    done = table.finished_ids()
+    todo = [r for r in runs if r.run_id not in done]
+    (out / "grid.json").write_text(json.dumps(
+        {"scenario": args.target, "runs": [{"run_id": r.run_id, "argv": r.argv} for r in runs]},
+        indent=1))
+    progress = Progress(len(runs), len(runs) - len(todo))
+    t0 = time.perf_counter()
+    interrupted = False
+    try:
+        for r, result in _execute(todo, out, args):
+            params = {o.lstrip("-"): v for o, v in r.params}
+            base = {"run_id": r.run_id, "status": result["status"], "error": result["error"],
+                    "run_wall_time_s": round(result["wall_time_s"], 3), **params}
+            rows = [{**base, **row} for row in _flatten(result["summary"])] or [base]
+            table.add(rows)
+            progress.update(result["status"] != "ok")
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        progress.close()
+    parquet = table.write_parquet()
+    failed = sorted({r["run_id"] for r in table.rows if r.get("status") != "ok"})
+    figure = None
+    if not interrupted:
+        from scenarios import sweep_report
+
+        figure = sweep_report.write(out, table.rows, args.target, args.metric)
+    summary = {
+        "scenario": args.target, "runs_total": len(runs), "runs_skipped": len(runs) - len(todo),
+        "runs_failed": len(failed), "failed": failed, "interrupted": interrupted,
+        "wall_time_s": time.perf_counter() - t0, "results_csv": str(out / "results.csv"),
+        "results_parquet": str(parquet) if parquet else None,
+        "figure": str(figure) if figure else None, "jobs": args.jobs, "backend": args.backend,
+    }
+    if interrupted:
+        raise KeyboardInterrupt
+    return summary
+
+
+def _execute(todo: list[Run], out: Path, args: argparse.Namespace):
+    """Yield (run, result) as runs finish, from local workers or Ray."""
+    if not todo:
+        return
+    if args.backend == "ray":
+        yield from _execute_ray(todo, out, args)
+        return
+    if args.jobs == 1:
+        for r in todo:
+            yield r, run_one(r.argv, str(out / "runs" / r.run_id))
+        return
+    ctx = get_context("spawn")  # fresh interpreters: no inherited GL contexts or threads
+    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx) as pool:
+        pending = {pool.submit(run_one, r.argv, str(out / "runs" / r.run_id)): r for r in todo}
+        try:
+            while pending:
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    yield pending.pop(fut), fut.result()
+        except KeyboardInterrupt:
+            for fut in pending:
+                fut.cancel()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
+def _execute_ray(todo: list[Run], out: Path, args: argparse.Namespace):
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("--backend ray needs Ray: pip install 'regassist[ray]'") from None
+    started = False
+    if not ray.is_initialized():
+        ray.init(address=args.ray_address, num_cpus=None if args.ray_address else args.jobs,
+                 include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1)(run_one)
+        refs = {remote.remote(r.argv, str((out / "runs" / r.run_id).resolve())): r for r in todo}
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1)
+            for ref in ready:
+                yield refs.pop(ref), ray.get(ref)
+    finally:
+        if started:
+            ray.shutdown()

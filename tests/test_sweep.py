@@ -1,0 +1,106 @@
+"""Sweeps: grid parsing, validation before any run, resume, failures, parallel workers."""
+
+import csv
+import importlib.util
+import json
+
+import pytest
+
+from scenarios.cli import main
+from scenarios.sweep import ResultsTable, build_grid, parse_values
+
+SCENE = ["--", "--duration", "0.2", "--resolution", "320x240"]
+
+
+def test_parse_values():
+    assert parse_values("0.1,0.2, 0.4", "x") == ["0.1", "0.2", "0.4"]
+    assert parse_values("0.1:0.4:0.1", "x") == ["0.1", "0.2", "0.3", "0.4"]
+    assert parse_values("0:6:2", "x") == ["0", "2", "4", "6"]
+    for bad, msg in [("", "--x is empty"), ("1:2", "must be start:stop:step"),
+                     ("1:a:1", "not a number"), ("2:1:1", "stop >= start"),
+                     ("1,,2", "empty entry"), ("0:1:0", "step must be > 0")]:
+        with pytest.raises(ValueError, match=msg):
+            parse_values(bad, "x")
+
+
+def test_grid_ids_are_stable_and_distinct():
+    a = build_grid("scene", [("--seed", ["0", "1"]), ("--obstacle-speed", ["0.1"])], ["-q"])
+    b = build_grid("scene", [("--seed", ["0", "1"]), ("--obstacle-speed", ["0.1"])], ["-q"])
+    assert [r.run_id for r in a] == [r.run_id for r in b]
+    assert len({r.run_id for r in a}) == 2
+    assert a[0].argv == ["scene", "--seed", "0", "--obstacle-speed", "0.1", "-q"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--obstacle-speeds=-0.1,0.2"], "argument --obstacle-speed: -0.1 m/s must be a positive"),
+        (["--obstacle-speeds", ""], "--obstacle-speeds is empty"),
+        (["--planners", "paper"], "unrecognized arguments: --planners paper"),
+        (["--seeds", "0:3"], "must be start:stop:step"),
+        (["--jobs", "0"], "--jobs 0 must be >= 1"),
+    ],
+)
+def test_bad_grids_fail_before_any_run(argv, message, tmp_path, capsys):
+    out = tmp_path / "sweep"
+    code = main(["sweep", "scene", "--out", str(out), *argv, *SCENE])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert message in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (out / "results.csv").exists()
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.slow
+def test_sweep_records_failures_resumes_and_runs_in_parallel(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "sweep"
+    # 5 m/s passes the parser but the obstacle refuses it at run time: a failed run.
+    argv = ["sweep", "scene", "--out", str(out), "--seeds", "0,1", "--obstacle-speeds",
+            "0.1,5", "--jobs", "2", "--json", *SCENE]
+    assert main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["runs_total"] == 4 and summary["runs_failed"] == 2
+    rows = _rows(out / "results.csv")
+    assert sorted(r["status"] for r in rows) == ["failed", "failed", "ok", "ok"]
+    failed = [r for r in rows if r["status"] == "failed"]
+    assert all("obstacle speed 5.0 m/s is outside the allowed" in r["error"] for r in failed)
+    ok = [r for r in rows if r["status"] == "ok"]
+    for r in ok:
+        run_dir = out / "runs" / r["run_id"]
+        assert (run_dir / "run.rrd").stat().st_size > 0
+        assert json.loads((run_dir / "summary.json").read_text())["sim_time_s"] == 0.2
+    assert (out / "summary.txt").exists()
+    # Resume: the finished runs are skipped, the failed ones retried (and fail again).
+    assert main(argv) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["runs_skipped"] == 2
+    assert len(_rows(out / "results.csv")) == 4
+
+
+def test_results_table_replaces_retried_failures(tmp_path):
+    t = ResultsTable(tmp_path / "r.csv", ["seed"])
+    t.add([{"run_id": "a", "status": "failed", "error": "boom", "seed": "0"}])
+    t.add([{"run_id": "b", "status": "ok", "error": "", "seed": "1", "x": 1.0}])
+    t.add([{"run_id": "a", "status": "ok", "error": "", "seed": "0", "x": 2.0}])
+    rows = _rows(tmp_path / "r.csv")
+    assert [(r["run_id"], r["status"]) for r in rows] == [("b", "ok"), ("a", "ok")]
+    assert ResultsTable(tmp_path / "r.csv", ["seed"]).finished_ids() == {"a", "b"}
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray not installed")
+def test_ray_backend_on_a_local_instance(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "ray"
+    code = main(["sweep", "scene", "--out", str(out), "--seeds", "0,1", "--backend", "ray",
+                 "--jobs", "2", "--json", *SCENE])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["runs_failed"] == 0 and summary["backend"] == "ray"
+    assert len(_rows(out / "results.csv")) == 2
