@@ -35,14 +35,14 @@ DriveTorqueFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 FILTER_TIME_CONSTANT_S = 0.02
 """Low-pass time constant [s]. Chosen (docs/admittance.md, measured): it halves the sensor noise
-(0.1 -> 0.049 N·m rms at 100 Hz) while its lag (20 ms) stays below a hand's force ramp (~0.2 s)
-and lets the command stop within one 10 ms tick after the hands' force ramps to zero."""
+(0.1 -> 0.049 N·m rms at 100 Hz) while its lag (20 ms) is short against a hand's force ramp
+(0.05-0.4 s): the hands' command ends within one 10 ms tick after the force does."""
 
 DEADBAND_NM = 0.5
-"""Soft deadband [N·m] on every joint. Chosen from measurements (docs/admittance.md): at rest the
-estimate errs by up to the model's static friction (frictionloss 0.1-0.3 N·m in the iiwa MJCF,
-indeterminate while a joint does not move) plus the filtered noise (0.049 N·m rms, so 0.5 N·m
-leaves > 4 sigma above the worst friction); measured hands-off peak |tau_ext| 0.33 N·m over 10 s."""
+"""Soft deadband [N·m] on every joint. Chosen from measurements (docs/admittance.md): hands off,
+the filtered estimate peaks at 0.22 N·m over 10 s (3 seeds; rms 0.049 N·m), and while a joint
+stands still its Coulomb friction (frictionloss 0.1-0.3 N·m in the iiwa MJCF) holds an unknown
+part of any load, an error the model cannot remove; 0.5 N·m clears both with margin."""
 
 CALIBRATION_S = 1.0
 """Hands-off bias calibration at start-up [s]: 100 samples at 100 Hz average the 0.1 N·m sensor

@@ -86,8 +86,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{prog}: error: {err} (recording so far kept)", file=sys.stderr)
         return 1
     except (ValueError, OSError) as err:
-        print(f"{prog}: error: {str(err).splitlines()[0] if str(err) else err!r}",
-              file=sys.stderr)
+        text = str(err).splitlines()[0] if str(err) else repr(err)
+        print(f"{prog}: error: {text}", file=sys.stderr)
         return 2
     common.emit_summary(summary, getattr(args, "json", False))
     return 0

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -53,6 +53,8 @@ OBSTACLE_POINT = "world/obstacle/point"
 OBSTACLE_VELOCITY = "world/obstacle/velocity"
 ESCAPE_COMMAND = "world/escape/command"
 HANDS = "world/hands"
+TARGET = "world/target"
+"""The registered target (the cone's apex), a point; used by paper-sim."""
 
 TIMELINE = "sim_time"
 """Timeline of every temporal log: simulated time [s], stored as a rerun duration."""
@@ -295,6 +297,70 @@ def default_blueprint(
         rrb.Horizontal(scene, right, column_shares=[2, 1]),
         rrb.TimePanel(timeline=TIMELINE),
         collapse_panels=True,
+    )
+
+
+def grouped_plots_blueprint(groups: Mapping[str, Sequence[str]]) -> rrb.Blueprint:
+    """Like `default_blueprint`, but each time-series view shows a GROUP of plots.
+
+    `groups`: view name -> plot names (as given to `log_scalars`), e.g. the seven joints' external
+    torques in one view. Used by `regassist handguide`, whose per-joint plots would otherwise get
+    one view each.
+    """
+    if not groups:
+        raise ValueError("groups must name at least one view of plots")
+    series: list[rrb.View] = []
+    for view_name, names in groups.items():
+        if isinstance(names, str) or not names:
+            raise ValueError(f"group {view_name!r} must be a non-empty sequence of plot names")
+        series.append(rrb.TimeSeriesView(
+            origin=PLOTS, contents=[f"+ {plot_path(n)}" for n in names], name=view_name))
+    right = rrb.Vertical(
+        rrb.Spatial2DView(origin=CAMERA_PINHOLE, name="depth"),
+        rrb.Vertical(*series) if len(series) > 1 else series[0],
+        row_shares=[1, 2],
+    )
+    scene = rrb.Spatial3DView(
+        origin=WORLD, contents=["+ $origin/**", f"- {CAMERA_DEPTH}"], name="scene"
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(scene, right, column_shares=[3, 2]),
+        rrb.TimePanel(timeline=TIMELINE),
+        collapse_panels=False,
+    )
+
+
+def paper_sim_blueprint(
+    angle_views: Sequence[tuple[str, Sequence[str]]],
+    extra_plots: Sequence[str] = (),
+    with_depth: bool = False,
+) -> rrb.Blueprint:
+    """Layout of `regassist paper-sim`: the 3D view of `world` (left, 3/5 wide); on the right the
+    depth image (robot mode only), one time-series view per entry of `angle_views`
+    (`(view name, plot names)`, e.g. one per speed ratio holding every case's angle(a, b)) and
+    one view per name in `extra_plots`.  Plot names are those given to `log_scalars`.
+    """
+    if isinstance(extra_plots, str):
+        raise ValueError(f"extra_plots must be a sequence of plot names, got {extra_plots!r}")
+    views: list[rrb.View] = [
+        rrb.TimeSeriesView(origin=PLOTS, contents=[plot_path(n) for n in names], name=title)
+        for title, names in angle_views
+    ]
+    views += [rrb.TimeSeriesView(origin=plot_path(n), name=n) for n in extra_plots]
+    if not views:
+        views = [rrb.TimeSeriesView(origin=PLOTS, name="plots")]
+    right_parts: list = []
+    if with_depth:
+        right_parts.append(rrb.Spatial2DView(origin=CAMERA_PINHOLE, name="depth"))
+    right_parts.append(rrb.Vertical(*views) if len(views) > 1 else views[0])
+    right = rrb.Vertical(*right_parts) if len(right_parts) > 1 else right_parts[0]
+    scene = rrb.Spatial3DView(
+        origin=WORLD, contents=["+ $origin/**", f"- {CAMERA_DEPTH}"], name="scene"
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(scene, right, column_shares=[3, 2]),
+        rrb.TimePanel(timeline=TIMELINE),
+        collapse_panels=False,
     )
 
 
@@ -826,6 +892,7 @@ __all__ = [
     "OBSTACLE_VELOCITY",
     "PLANE_THICKNESS_M",
     "PLOTS",
+    "TARGET",
     "TEXT_LEVELS",
     "TIMELINE",
     "WORLD",
@@ -835,8 +902,10 @@ __all__ = [
     "body_paths",
     "default_blueprint",
     "geom_rgba",
+    "grouped_plots_blueprint",
     "hand_path",
     "mesh_vertices_faces",
+    "paper_sim_blueprint",
     "path_segment",
     "pinhole_focal_px",
     "plot_path",

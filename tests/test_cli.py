@@ -107,8 +107,7 @@ def test_bad_values_exit_2_with_one_line(argv, message, capsys, tmp_path, monkey
     code, out, err = _run(["scene", "--duration", "0.1", *argv], capsys)
     assert code == 2
     assert out == ""
-    assert len(err.strip().splitlines()) == 1
-    assert message in err
+    assert err == f"regassist scene: error: {message}\n"
 
 
 def _write_stl_cube(path: Path, size: float) -> None:
