@@ -62,6 +62,11 @@ def add_recording_args(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("recording")
     rr.script_add_args(g)
     g.add_argument("--spawn", action="store_true", help="spawn a Rerun viewer and stream to it")
+    g.add_argument("--record-hz", type=positive_float("Hz"), default=10.0,
+                   help="rate at which depth and cloud are recorded (default 10; the arms and "
+                        "plots are recorded at the camera rate)")
+    g.add_argument("--max-points", type=int, default=10_000,
+                   help="cloud points recorded per camera frame (default 10000)")
     g.add_argument("--json", action="store_true",
                    help="print the run's summary as one JSON line on stdout (nothing else)")
 

@@ -45,7 +45,7 @@ from controllers.admittance import (
 )
 from controllers.torque_estimate import ExternalTorqueEstimator, TorqueEstimatorConfig
 from scenarios import common
-from scenarios.recording import Recorder, grouped_plots_blueprint, hand_path
+from scenarios.recording import CameraStream, Recorder, grouped_plots_blueprint, hand_path
 from sim.depth import Intrinsics
 from sim.hands import ProfileError, PushProfile, SurgeonHands
 from sim.kinematics import ArmModel
@@ -116,8 +116,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="hands-off torque bias calibration at start-up [s] (default 1)")
     p.add_argument("--no-render", action="store_true",
                    help="no depth rendering (metrics only; the recording has no camera image)")
-    p.add_argument("--max-points", type=int, default=20_000,
-                   help="points of the cloud logged per frame (default 20000)")
     common.add_sim_args(p)
     common.add_recording_args(p)
 
@@ -347,10 +345,13 @@ def run(args: argparse.Namespace) -> dict:
     cam = sim.camera if cfg.render else None
     t_wall0 = time.perf_counter()
     with Recorder("regassist_handguide", **target) as rec:
+        target_w = scene.target_world_m
         rec.send_blueprint(grouped_plots_blueprint({
             "tau_ext [N*m]": TAU_PLOTS, "commanded qdot [rad/s]": QDOT_PLOTS,
-            "speeds [mm/s]": METRIC_PLOTS[:2], "angles [deg]": METRIC_PLOTS[2:]}))
+            "speeds [mm/s]": METRIC_PLOTS[:2], "angles [deg]": METRIC_PLOTS[2:]},
+            eye_position_m=target_w + [-1.6, -1.3, 1.0], look_target_m=target_w + [-0.5, 0, 0.4]))
         rec.log_model_static(sim.model)
+        stream = CameraStream(rec, args.record_hz, args.max_points)
 
         def record(sim: Simulation, hands: SurgeonHands, cmd, tr: Trace) -> None:
             t = tr.t[-1]
@@ -369,10 +370,7 @@ def run(args: argparse.Namespace) -> dict:
             rec.log_arrows(hand_path("forces"), pts, fs * ARROW_M_PER_N, colors=[255, 80, 40],
                            sim_time_s=t)
             if frame is not None:
-                stride = max(1, (cam.width * cam.height) // max(args.max_points, 1))
-                rec.log_camera(t, GroundTruth(sim).T_world_cam, cam.width, cam.height,
-                               cam.intrinsics.fovy_deg, frame.depth_m,
-                               frame.points_cam()[::stride])
+                stream.maybe_log(t, GroundTruth(sim).T_world_cam, frame)
 
         trace = simulate(sim, run_cfg, on_tick=record)
         wall = time.perf_counter() - t_wall0

@@ -260,6 +260,35 @@ def rrd_times(path: Path | str, entity_path: str, timeline: str = TIMELINE) -> n
 # --- Blueprint -----------------------------------------------------------------------------------
 
 
+def _lab_layout(
+    series: list[rrb.View],
+    *,
+    eye_position_m: Sequence[float] | None,
+    look_target_m: Sequence[float] | None,
+    row_shares: Sequence[float],
+    column_shares: Sequence[float],
+) -> rrb.Blueprint:
+    """3D view of `world` on the left, the depth image over `series` on the right."""
+    right = rrb.Vertical(
+        rrb.Spatial2DView(origin=CAMERA_PINHOLE, name="depth"),
+        rrb.Vertical(*series) if len(series) > 1 else series[0],
+        row_shares=list(row_shares),
+    )
+    eye = None
+    if eye_position_m is not None and look_target_m is not None:
+        eye = rrb.EyeControls3D(position=list(eye_position_m), look_target=list(look_target_m),
+                                eye_up=[0.0, 0.0, 1.0])
+    scene = rrb.Spatial3DView(
+        origin=WORLD, contents=["+ $origin/**", f"- {CAMERA_DEPTH}"], name="scene",
+        eye_controls=eye,
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(scene, right, column_shares=list(column_shares)),
+        rrb.TimePanel(timeline=TIMELINE),
+        collapse_panels=True,
+    )
+
+
 def default_blueprint(
     plots: Sequence[str] = (),
     *,
@@ -280,27 +309,16 @@ def default_blueprint(
         series: list[rrb.View] = [rrb.TimeSeriesView(origin=plot_path(n), name=n) for n in plots]
     else:
         series = [rrb.TimeSeriesView(origin=PLOTS, name="plots")]
-    right = rrb.Vertical(
-        rrb.Spatial2DView(origin=CAMERA_PINHOLE, name="depth"),
-        rrb.Vertical(*series) if len(series) > 1 else series[0],
-        row_shares=[1, 1],
-    )
-    eye = None
-    if eye_position_m is not None and look_target_m is not None:
-        eye = rrb.EyeControls3D(position=list(eye_position_m), look_target=list(look_target_m),
-                                eye_up=[0.0, 0.0, 1.0])
-    scene = rrb.Spatial3DView(
-        origin=WORLD, contents=["+ $origin/**", f"- {CAMERA_DEPTH}"], name="scene",
-        eye_controls=eye,
-    )
-    return rrb.Blueprint(
-        rrb.Horizontal(scene, right, column_shares=[2, 1]),
-        rrb.TimePanel(timeline=TIMELINE),
-        collapse_panels=True,
-    )
+    return _lab_layout(series, eye_position_m=eye_position_m, look_target_m=look_target_m,
+                       row_shares=(1, 1), column_shares=(2, 1))
 
 
-def grouped_plots_blueprint(groups: Mapping[str, Sequence[str]]) -> rrb.Blueprint:
+def grouped_plots_blueprint(
+    groups: Mapping[str, Sequence[str]],
+    *,
+    eye_position_m: Sequence[float] | None = None,
+    look_target_m: Sequence[float] | None = None,
+) -> rrb.Blueprint:
     """Like `default_blueprint`, but each time-series view shows a GROUP of plots.
 
     `groups`: view name -> plot names (as given to `log_scalars`), e.g. the seven joints' external
@@ -315,19 +333,8 @@ def grouped_plots_blueprint(groups: Mapping[str, Sequence[str]]) -> rrb.Blueprin
             raise ValueError(f"group {view_name!r} must be a non-empty sequence of plot names")
         series.append(rrb.TimeSeriesView(
             origin=PLOTS, contents=[f"+ {plot_path(n)}" for n in names], name=view_name))
-    right = rrb.Vertical(
-        rrb.Spatial2DView(origin=CAMERA_PINHOLE, name="depth"),
-        rrb.Vertical(*series) if len(series) > 1 else series[0],
-        row_shares=[1, 2],
-    )
-    scene = rrb.Spatial3DView(
-        origin=WORLD, contents=["+ $origin/**", f"- {CAMERA_DEPTH}"], name="scene"
-    )
-    return rrb.Blueprint(
-        rrb.Horizontal(scene, right, column_shares=[3, 2]),
-        rrb.TimePanel(timeline=TIMELINE),
-        collapse_panels=False,
-    )
+    return _lab_layout(series, eye_position_m=eye_position_m, look_target_m=look_target_m,
+                       row_shares=(1, 2), column_shares=(3, 2))
 
 
 def paper_sim_blueprint(
@@ -914,3 +921,30 @@ __all__ = [
     "summarize_rrd",
     "vertex_normals",
 ]
+
+
+class CameraStream:
+    """Records depth frames at a limited rate, so long runs stay small.
+
+    Perception sees every 30 Hz frame; the recording keeps one every ``1/rate_hz`` s, with the
+    depth image downsampled 2x above 320 px width and at most ``max_points`` cloud points: a
+    640x480 frame costs about 0.3 MB instead of 1.8 MB.
+    """
+
+    def __init__(self, rec: Recorder, rate_hz: float = 10.0, max_points: int = 10_000) -> None:
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"record rate {rate_hz} Hz must be a positive number")
+        self.rec, self.period_s, self.max_points = rec, 1.0 / rate_hz, max_points
+        self._next_s = -math.inf
+
+    def maybe_log(self, sim_time_s: float, T_world_cam: np.ndarray, frame) -> bool:
+        """Log ``frame`` (a sim DepthFrame: depth_m, intrinsics, points_cam()) if it is due."""
+        if sim_time_s + 1e-9 < self._next_s:
+            return False
+        self._next_s = max(self._next_s + self.period_s, sim_time_s) \
+            if math.isfinite(self._next_s) else sim_time_s + self.period_s
+        k = frame.intrinsics
+        self.rec.log_camera(sim_time_s, T_world_cam, k.width, k.height, k.fovy_deg,
+                            frame.depth_m, frame.points_cam(), max_points=self.max_points,
+                            depth_downsample=2 if k.width > 320 else 1)
+        return True

@@ -10,7 +10,7 @@ import time
 import numpy as np
 
 from scenarios import common
-from scenarios.recording import Recorder, default_blueprint
+from scenarios.recording import CameraStream, Recorder, default_blueprint
 from sim.obstacle import LineFollower, LineMotion, crossing_line
 from sim.scene import build_scene
 from sim.simulation import Simulation
@@ -28,11 +28,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="LWR4+ end-effector speed [m/s] (default 0.2)")
     p.add_argument("--crossing-height-m", type=common.positive_float("m"), default=0.25,
                    help="where the obstacle crosses the line of sight, from the bone [m]")
-    p.add_argument("--max-points", type=int, default=10_000,
-                   help="points of the cloud recorded per camera frame (default 10000)")
-    p.add_argument("--record-hz", type=common.positive_float("Hz"), default=10.0,
-                   help="rate at which depth and cloud are recorded (default 10; the arms and "
-                        "plots are recorded at the 30 Hz camera rate)")
     p.add_argument("--inject-fault-at-s", type=common.positive_float("s"), default=None,
                    help=argparse.SUPPRESS)  # testing aid: NaN the physics at this time
     common.add_sim_args(p)
@@ -55,13 +50,12 @@ def run(args: argparse.Namespace) -> dict:
     cam = sim.camera
     setup_s = time.perf_counter() - t_setup
     line_err_max = 0.0
-    next_record_s = 0.0
-    downsample = 2 if cam.width > 320 else 1
     with Recorder("regassist_scene", **target) as rec:
         target_w = truth.target_world_m
         rec.send_blueprint(default_blueprint(
             plots=PLOTS, eye_position_m=target_w + [-1.2, -1.6, 1.0], look_target_m=target_w))
         rec.log_model_static(sim.model)
+        stream = CameraStream(rec, args.record_hz, args.max_points)
         t0 = time.perf_counter()
         while sim.time_s < args.duration - 1e-9:
             sim.step()
@@ -76,11 +70,7 @@ def run(args: argparse.Namespace) -> dict:
             b = tip - truth.target_world_m
             los = float(np.linalg.norm(np.cross(a / np.linalg.norm(a), b)))
             rec.log_body_poses(sim.model, sim.data, t)
-            if t + 1e-9 >= next_record_s:
-                next_record_s += 1.0 / args.record_hz
-                rec.log_camera(t, truth.T_world_cam, cam.width, cam.height,
-                               cam.intrinsics.fovy_deg, frame.depth_m, frame.points_cam(),
-                               max_points=args.max_points, depth_downsample=downsample)
+            stream.maybe_log(t, truth.T_world_cam, frame)
             rec.log_scalars(t, obstacle_los_distance_m=los, obstacle_line_error_mm=err * 1e3,
                             valid_depth_fraction=float(np.count_nonzero(frame.depth_m))
                             / frame.depth_m.size)
