@@ -96,12 +96,27 @@ class DepthCamera:
         depth = self.noise.apply(self.render_clean(data), self.intrinsics)
         return DepthFrame(float(data.time), depth, self.intrinsics, self.rays)
 
-    def render_segmentation(self, data: mujoco.MjData) -> np.ndarray:
-        """(H, W) int32 geom id per pixel, −1 for background. Ground truth: metrics only."""
+    def render_segmentation(self, data: mujoco.MjData,
+                            only_geoms: np.ndarray | None = None) -> np.ndarray:
+        """(H, W) int32 geom id per pixel, −1 for background. Ground truth: metrics only.
+
+        ``only_geoms``: render these geoms alone (everything else hidden), e.g. to count the
+        pixels an unobstructed view of the bone would have.
+        """
         if self._seg_renderer is None:
             self._seg_renderer = mujoco.Renderer(self.model, height=self.height, width=self.width)
             self._seg_renderer.enable_segmentation_rendering()
-        self._seg_renderer.update_scene(data, camera=self.camera_id)
+        saved = None
+        if only_geoms is not None:
+            hidden_group = 5  # not drawn by the default MjvOption
+            saved = self.model.geom_group.copy()
+            self.model.geom_group[:] = hidden_group
+            self.model.geom_group[np.asarray(only_geoms, dtype=int)] = saved[only_geoms]
+        try:
+            self._seg_renderer.update_scene(data, camera=self.camera_id)
+        finally:
+            if saved is not None:
+                self.model.geom_group[:] = saved
         seg = self._seg_renderer.render()
         ids = seg[..., 0].copy()
         ids[seg[..., 1] != int(mujoco.mjtObj.mjOBJ_GEOM)] = -1

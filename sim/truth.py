@@ -101,6 +101,15 @@ class GroundTruth:
         """(H, W) geom id seen by each pixel of the depth camera, −1 for none."""
         return self._sim.camera.render_segmentation(self._sim.data)
 
+    def visible_bone_fraction(self) -> float:
+        """Fraction of the bone's unobstructed image (its pixels with everything else hidden)
+        that the camera sees now [0, 1]; 0 when the bone is out of view."""
+        cam = self._sim.camera
+        bone = self.bone_geom_ids()
+        seen = np.count_nonzero(np.isin(cam.render_segmentation(self._sim.data), bone))
+        alone = np.count_nonzero(np.isin(cam.render_segmentation(self._sim.data, bone), bone))
+        return seen / alone if alone else 0.0
+
     def bone_geom_ids(self) -> np.ndarray:
         m = self._sim.model
         return np.flatnonzero(m.geom_bodyid == self._bone)

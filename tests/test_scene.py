@@ -274,3 +274,17 @@ def test_ground_truth_bone_can_move(lab):
     T[:3, 3] += [0.01, 0.02, 0.0]
     truth.set_bone_pose(T)
     assert np.allclose(truth.T_world_bone, T)
+
+
+def test_visible_bone_fraction_drops_when_the_obstacle_covers_the_bone(lab):
+    sim = Simulation(lab, SimConfig(resolution=(320, 240)))
+    truth = GroundTruth(sim)
+    assert truth.visible_bone_fraction() == pytest.approx(1.0)
+    # Park the obstacle tip on the line of sight, 0.25 m above the bone.
+    start, end = crossing_line(truth.target_world_m, truth.T_world_cam[:3, 3], 0.25)
+    motion = LineMotion(tuple(0.5 * (start + end)), tuple(end), 0.1, start_delay_s=5.0)
+    sim.add_agent(LineFollower(sim, motion, 0.2))
+    sim.step()
+    assert truth.visible_bone_fraction() < 0.7
+    assert sim.model.geom_group.max() < 5  # groups restored after the bone-only render
+    sim.close()

@@ -1,0 +1,476 @@
+"""``regassist lab``: the paper's lab experiment (Figures 4–5) end to end, from depth alone.
+
+Per planner, on the same seed and the same obstacle trajectory:
+
+1. start-up: a hand-eye calibration (``--handeye FILE``, or calibrate now and store it there),
+   then the initial registration of the bone from depth;
+2. crossing: the LWR4+ tip crosses the line of sight ``--crossing-height-m`` above the bone at
+   ``--obstacle-speed`` while the bone is tracked at 30 Hz;
+3. detection and escape: the cone watch finds the obstacle in the depth image, the planner turns
+   it into an angular velocity about the registered target, the frame-F IK into joint velocities.
+
+The controller knows only what a real system knows: joint encoders, its kinematic model, the
+hand-eye estimate and the depth frames. Ground truth (``sim.truth``) is read for the metrics and
+for drawing only.
+
+Metric definitions (DESIGN.md §4):
+
+- the obstacle is the LWR4+ tool tip (the paper used "the point on the end-effector nearest to
+  the LOS"); the line of sight runs from the true bone centre to the true camera;
+- "during the crossing" is while the tip is inside the cone of the camera's start pose (within
+  one cone radius of the crossing point along its line);
+- the visible fraction compares the bone pixels seen with those of an unobstructed view;
+- the registration error is the mean vertex distance between the tracked pose (mapped to the
+  world through the hand-eye estimate) and the true pose;
+- the detection latency runs from the first tick any LWR4+ collision geom is inside the true
+  cone to the cone watch reporting an obstacle.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from scenarios import common
+
+NAME = "lab"
+HELP = "the paper's lab experiment: register, track, watch the cone, escape the LWR4+"
+PLOTS = ["los_distance_m", "angle_ab_deg", "visible_fraction", "registration_error_mm"]
+DEFAULT_HANDEYE = common.DEFAULT_OUT_DIR / "handeye.json"
+
+
+def planners_list(text: str) -> tuple[str, ...]:
+    from controllers.escape import PLANNER_NAMES
+
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    bad = [n for n in names if n not in PLANNER_NAMES]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(
+            f"unknown planner '{bad[0] if bad else text}'; allowed: {', '.join(PLANNER_NAMES)}")
+    return names
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--obstacle-speed", type=common.positive_float("m/s"), default=0.2,
+                   help="LWR4+ tip speed [m/s] (paper: 0.1-0.4, default 0.2)")
+    p.add_argument("--crossing-height-m", type=common.positive_float("m"), default=0.25,
+                   help="where the tip crosses the line of sight, from the bone [m] (0.25)")
+    p.add_argument("--crossing-offset-m", type=common.nonneg_float("m"), default=0.0,
+                   help="closest distance of the tip's line to the line of sight [m] (0)")
+    p.add_argument("--camera-speed-dps", type=common.positive_float("deg/s"), default=15.0,
+                   help="camera angular speed about the target [deg/s] (paper: 15)")
+    p.add_argument("--planners", type=planners_list, default=("static", "paper"),
+                   help="comma list of planners, each run on the same trajectory "
+                        "(default static,paper)")
+    p.add_argument("--ik", choices=["pinv", "mink"], default="pinv",
+                   help="frame-F IK variant (default pinv)")
+    p.add_argument("--duration", type=common.positive_float("s"), default=None,
+                   help="simulated time per planner [s] (default: the crossing plus 1.5 s)")
+    p.add_argument("--handeye", type=Path, default=DEFAULT_HANDEYE,
+                   help=f"stored hand-eye calibration; calibrated and saved there if missing "
+                        f"(default {DEFAULT_HANDEYE})")
+    p.add_argument("--calibration-poses", type=int, default=8,
+                   help="poses of a start-up calibration (default 8)")
+    p.add_argument("--figure", type=Path, default=None,
+                   help="PNG like the paper's Figure 5 (default: beside the recording)")
+    common.add_sim_args(p)
+    common.add_recording_args(p)
+
+
+@dataclass
+class Series:
+    """Per-tick metrics of one planner's run (truth-derived, for the summary and the figure)."""
+
+    t_s: list[float] = field(default_factory=list)
+    los_m: list[float] = field(default_factory=list)
+    angle_deg: list[float] = field(default_factory=list)
+    in_crossing: list[bool] = field(default_factory=list)
+    visible: list[float] = field(default_factory=list)
+    reg_err_mm: list[float] = field(default_factory=list)
+
+
+def _los_distance(p: np.ndarray, a0: np.ndarray, a1: np.ndarray) -> float:
+    """Distance of point p to the segment a0-a1 [m]."""
+    d = a1 - a0
+    s = float(np.clip((p - a0) @ d / (d @ d), 0.0, 1.0))
+    return float(np.linalg.norm(p - (a0 + s * d)))
+
+
+def _angle_deg(u: np.ndarray, v: np.ndarray) -> float:
+    c = float(u @ v / (np.linalg.norm(u) * np.linalg.norm(v)))
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+
+def _tre_mm(vertices: np.ndarray, T_a: np.ndarray, T_b: np.ndarray) -> float:
+    pa = vertices @ T_a[:3, :3].T + T_a[:3, 3]
+    pb = vertices @ T_b[:3, :3].T + T_b[:3, 3]
+    return float(np.linalg.norm(pa - pb, axis=1).mean() * 1e3)
+
+
+def handeye_estimate(args, rec_target: dict) -> tuple[np.ndarray, dict]:
+    """Load the stored hand-eye X, or calibrate now (and store it)."""
+    from perception.handeye import load_handeye, save_handeye
+    from scenarios.calibrate import build_lab, calibrate_handeye
+
+    path: Path = args.handeye
+    if path.exists():
+        result = load_handeye(path)
+        return result.T_E_C, {"handeye_source": str(path)}
+    if args.calibration_poses < 3:
+        raise common.UsageError(f"--calibration-poses {args.calibration_poses} must be >= 3")
+    ns = argparse.Namespace(**vars(args))
+    ns.parts = "femur,tibia"
+    scene, sim, truth, model = build_lab(ns)
+    run = calibrate_handeye(sim, scene, model, truth, args.calibration_poses,
+                            np.random.default_rng(args.seed))
+    from perception.transforms import pose_error
+
+    err_m, err_deg = pose_error(run.result.T_E_C, truth.T_flange_cam)
+    sim.close()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_handeye(run.result, path, metadata={"true_error_mm": err_m * 1e3,
+                                             "true_error_deg": err_deg, "seed": args.seed})
+    return run.result.T_E_C, {"handeye_source": f"calibrated now ({path})",
+                              "handeye_error_mm": err_m * 1e3, "handeye_error_deg": err_deg}
+
+
+class PlannerRun:
+    """One planner's run of the lab experiment."""
+
+    def __init__(self, args, planner: str, T_E_C: np.ndarray) -> None:
+        from controllers.camera_motion import TargetOrbit
+        from controllers.escape import get_planner
+        from perception.cone import ConeWatch, ConeWatchConfig
+        from perception.model import load_bone_model
+        from perception.scene_prep import TablePrior
+        from perception.tracking import Tracker
+        from scenarios.calibrate import table_height_m, user_roi
+        from sim.kinematics import ArmModel
+        from sim.obstacle import LineFollower, LineMotion, crossing_line
+        from sim.scene import PHANTOM_PARTS, build_scene
+        from sim.simulation import Simulation
+        from sim.truth import GroundTruth
+
+        self.args, self.planner_name = args, planner
+        self.planner = get_planner(planner)
+        self.omega_a = math.radians(args.camera_speed_dps)
+        self.scene = build_scene(common.scene_config(args))
+        self.sim = Simulation(self.scene, common.sim_config(args, interpolate_commands=True))
+        self.truth = GroundTruth(self.sim)
+        if args.bone is not None:
+            self.model = load_bone_model(args.bone, args.bone_units)
+        else:
+            self.model = load_bone_model([PHANTOM_PARTS[p] for p in self.scene.config.bone.parts])
+        self.arm = ArmModel()
+        self.X = T_E_C
+        rng = np.random.default_rng(args.seed)
+        self.roi = user_roi(self.truth, self.model, rng)
+        table_z = table_height_m(self.scene)
+        self.table = TablePrior(height_m=table_z, height_tol_m=0.05)
+        self.tracker = Tracker(self.model, self.roi, self.table)
+        self.cone = ConeWatch(ConeWatchConfig(), bone_points_m=self.model.points_m,
+                              table_plane_world=(np.array([0.0, 0.0, 1.0]), -table_z))
+        self.orbit = TargetOrbit(self._flange, _make_ik(args.ik, self.scene),
+                                 q_min=self.arm.q_min, q_max=self.arm.q_max,
+                                 qdot_max=self.arm.qdot_max)
+        # The obstacle's line, scripted from the true set-up (the experimenter places it).
+        target0 = self.truth.target_world_m
+        cam0 = self.truth.T_world_cam[:3, 3]
+        start, end = crossing_line(target0, cam0, args.crossing_height_m,
+                                   args.crossing_offset_m)
+        self.motion = LineMotion(tuple(start), tuple(end), args.obstacle_speed,
+                                 start_delay_s=1.0)
+        self.crossing_centre = 0.5 * (start + end)
+        # "The crossing": while the tip is inside the cone of the camera's start pose.
+        self.crossing_radius = args.crossing_height_m * math.tan(math.radians(15.0))
+        self.duration = args.duration or (self.motion.start_delay_s + self.motion.travel_s + 1.5)
+        self.sim.add_agent(LineFollower(self.sim, self.motion, self.duration))
+        self.series = Series()
+        self.target_est: np.ndarray | None = None
+        self.T_cb: np.ndarray | None = None
+        self.lost_frames = 0
+        self.registered = False
+        self.detect_time_s: float | None = None
+        self.enter_time_s: float | None = None
+        self.contacts = 0
+        self.limit_violations = 0
+        self.last_obs = None
+        self.last_cmd = np.zeros(3)
+        self.tracking_ms: list[float] = []
+
+    def _flange(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        st = self.arm.flange(q)
+        return st.T_base_flange, st.J_flange
+
+    def perceive(self, frame) -> None:
+        """Tracking and cone watch on one depth frame (robot knowledge only)."""
+        q = self.sim.joint_positions("iiwa")
+        T_wc = self.arm.flange(q).T_base_flange @ self.X
+        res = self.tracker.update(frame.depth_m, frame.intrinsics, T_wc)
+        self.tracking_ms.append(res.latency_s * 1e3 if hasattr(res, "latency_s") else 0.0)
+        if res.tracking and res.pose is not None:
+            self.T_cb = res.pose
+            c = self.model.centre_m
+            self.target_est = (T_wc @ self.T_cb)[:3, :3] @ c + (T_wc @ self.T_cb)[:3, 3]
+            self.registered = True
+            if not self.orbit.locked:
+                self.orbit.lock(q, self.target_est)
+        else:
+            self.T_cb = None
+            if self.registered:
+                self.lost_frames += 1
+        if self.target_est is None:
+            return
+        target_cam = np.linalg.inv(T_wc) @ np.append(self.target_est, 1.0)
+        self.last_obs = self.cone.update(frame.time_s, frame.depth_m, frame.rays,
+                                         frame.intrinsics, target_cam[:3], T_world_cam=T_wc,
+                                         T_cam_bone=self.T_cb)
+        if self.last_obs.present and self.detect_time_s is None:
+            self.detect_time_s = frame.time_s
+
+    def control(self) -> None:
+        """Escape command for this control period (joint velocities to the iiwa)."""
+        obs = self.last_obs
+        q = self.sim.joint_positions("iiwa")
+        if obs is None or not self.orbit.locked or self.target_est is None:
+            self.sim.command_velocities("iiwa", np.zeros(7))
+            self.last_cmd = np.zeros(3)
+            return
+        cam = (self.arm.flange(q).T_base_flange @ self.X)[:3, 3]
+        a = cam - self.target_est
+        b = obs.predict_b(self.sim.time_s) if obs.present else None
+        omega = np.zeros(3)
+        if b is not None and np.linalg.norm(b) > 1e-6:
+            omega = self.planner(a, b, obs.omega_b_rad_s, obs.k_b, in_cone=obs.present,
+                                 omega_a_rad_s=self.omega_a)
+        self.last_cmd = omega
+        if not np.any(omega):
+            self.sim.command_velocities("iiwa", np.zeros(7))
+            return
+        cmd = self.orbit.command(q, omega, self.target_est)
+        self.sim.command_velocities("iiwa", cmd.qdot_rad_s)
+
+    def _obstacle_in_cone_truth(self, target: np.ndarray, cam: np.ndarray) -> bool:
+        """Is any part of the LWR4+ inside the true cone now? Each collision geom is sampled
+        along its axis and widened by its radius (conservative)."""
+        a = cam - target
+        la = np.linalg.norm(a)
+        half = math.radians(15.0)
+        for g in self.truth.obstacle_geoms():
+            axis = g.T_world_geom[:3, 2]
+            half_len = g.size[1] if g.type in (3, 5) else 0.0  # capsule, cylinder
+            for s in np.linspace(-half_len, half_len, 5):
+                p = g.T_world_geom[:3, 3] + s * axis - target
+                lp = np.linalg.norm(p)
+                if lp >= la or lp < 1e-6:
+                    continue
+                ang = math.acos(max(-1.0, min(1.0, float(p @ a) / (lp * la))))
+                if ang - math.asin(min(1.0, g.size[0] / lp)) < half:
+                    return True
+        return False
+
+    def measure(self, frame_tick: bool) -> None:
+        """Truth-side metrics for this tick (the costly ones on camera ticks only)."""
+        tr, s = self.truth, self.series
+        target = tr.target_world_m
+        cam = tr.T_world_cam[:3, 3]
+        tip = tr.obstacle_tip_world_m
+        s.t_s.append(self.sim.time_s)
+        s.los_m.append(_los_distance(tip, target, cam))
+        s.angle_deg.append(_angle_deg(cam - target, tip - target))
+        inside = np.linalg.norm(tip - self.crossing_centre) <= self.crossing_radius
+        s.in_crossing.append(bool(inside))
+        if self.enter_time_s is None and self._obstacle_in_cone_truth(target, cam):
+            self.enter_time_s = self.sim.time_s
+        if not frame_tick:
+            s.reg_err_mm.append(s.reg_err_mm[-1] if s.reg_err_mm else float("nan"))
+        elif self.T_cb is not None:
+            q = self.sim.joint_positions("iiwa")
+            T_wb_est = self.arm.flange(q).T_base_flange @ self.X @ self.T_cb
+            s.reg_err_mm.append(_tre_mm(self.model.vertices_m, T_wb_est, tr.T_world_bone))
+        else:
+            s.reg_err_mm.append(float("nan"))
+        if tr.arm_contacts():
+            self.contacts += 1
+        q = self.sim.joint_positions("iiwa")
+        if np.any(q < self.arm.q_min) or np.any(q > self.arm.q_max):
+            self.limit_violations += 1
+
+    def summary(self, wall_s: float) -> dict:
+        s = self.series
+        los = np.array(s.los_m)
+        crossing = np.array(s.in_crossing)
+        ang = np.array(s.angle_deg)
+        vis = np.array(s.visible) if s.visible else np.array([np.nan])
+        err = np.array(s.reg_err_mm)
+        err = err[np.isfinite(err)]
+        latency = None
+        if self.detect_time_s is not None and self.enter_time_s is not None:
+            latency = (self.detect_time_s - self.enter_time_s) * 1e3
+        return {
+            "planner": self.planner_name,
+            "los_distance_mean_m": float(los[crossing].mean()) if crossing.any() else None,
+            "los_distance_min_m": float(los[crossing].min()) if crossing.any() else None,
+            "angle_min_deg": float(ang.min()),
+            "visible_fraction_min": float(np.nanmin(vis)),
+            "visible_fraction_mean": float(np.nanmean(vis)),
+            "registration_error_mm_median": float(np.median(err)) if err.size else None,
+            "registration_error_mm_max": float(err.max()) if err.size else None,
+            "tracking_lost_frames": self.lost_frames,
+            "tracking_ms_median": float(np.median(self.tracking_ms)) if self.tracking_ms
+            else None,
+            "detection_latency_ms": latency,
+            "arm_contacts": self.contacts,
+            "joint_limit_violations": self.limit_violations,
+            "sim_time_s": round(self.sim.time_s, 6),
+            "real_time_factor": self.sim.time_s / wall_s,
+        }
+
+
+def _make_ik(kind: str, scene):
+    from controllers.ik import FrameFIK
+
+    if kind == "pinv":
+        return FrameFIK()
+    from controllers.ik_mink import MinkFrameFIK, build_controller_model
+
+    return MinkFrameFIK(build_controller_model(scene))
+
+
+def _record_plots(rec, run: PlannerRun, prefix: str) -> None:
+    s = run.series
+    values = {f"{prefix}los_distance_m": s.los_m[-1], f"{prefix}angle_ab_deg": s.angle_deg[-1],
+              f"{prefix}registration_error_mm": s.reg_err_mm[-1]}
+    if s.visible:
+        values[f"{prefix}visible_fraction"] = s.visible[-1]
+    rec.log_scalars(run.sim.time_s, **{k: v for k, v in values.items() if math.isfinite(v)})
+
+
+def _record_world(rec, stream, run: PlannerRun, frame) -> None:
+    from scenarios import recording as R
+
+    t = run.sim.time_s
+    tr = run.truth
+    rec.log_body_poses(run.sim.model, run.sim.data, t)
+    stream.maybe_log(t, tr.T_world_cam, frame)
+    target, cam = tr.target_world_m, tr.T_world_cam[:3, 3]
+    rec.log_line_strips(R.LINE_OF_SIGHT, [np.stack([target, cam])], colors=[[80, 200, 255]],
+                        sim_time_s=t)
+    rec.log_line_strips(R.CONE, _cone_rays(target, cam, 15.0), colors=[[255, 220, 80]],
+                        sim_time_s=t)
+    if run.T_cb is not None:
+        q = run.sim.joint_positions("iiwa")
+        T = run.arm.flange(q).T_base_flange @ run.X @ run.T_cb
+        rec.log_transform(R.BONE_REGISTERED, T, sim_time_s=t)
+    obs = run.last_obs
+    if obs is not None and obs.present and obs.position_m is not None:
+        rec.log_points(R.OBSTACLE_POINT, obs.position_m[None], colors=[[255, 60, 60]],
+                       radii=[0.015], sim_time_s=t)
+        if obs.velocity_mps is not None:
+            rec.log_arrows(R.OBSTACLE_VELOCITY, obs.position_m[None],
+                           obs.velocity_mps[None] * 0.5, sim_time_s=t)
+    else:
+        rec.clear(R.OBSTACLE_POINT, t)
+        rec.clear(R.OBSTACLE_VELOCITY, t)
+    if np.any(run.last_cmd):
+        rec.log_arrows(R.ESCAPE_COMMAND, cam[None], np.cross(run.last_cmd, cam - target)[None],
+                       colors=[[120, 255, 120]], sim_time_s=t)
+    else:
+        rec.clear(R.ESCAPE_COMMAND, t)
+
+
+def _cone_rays(target: np.ndarray, cam: np.ndarray, half_deg: float, n: int = 12) -> list:
+    a = cam - target
+    length = np.linalg.norm(a)
+    a_hat = a / length
+    u = np.cross(a_hat, [1.0, 0.0, 0.0])
+    if np.linalg.norm(u) < 1e-6:
+        u = np.cross(a_hat, [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(a_hat, u)
+    r = length * math.tan(math.radians(half_deg))
+    rim = [cam + r * (math.cos(t) * u + math.sin(t) * v)
+           for t in np.linspace(0, 2 * math.pi, n + 1)]
+    return [np.stack([target, p]) for p in rim[:-1]] + [np.stack(rim)]
+
+
+def run(args: argparse.Namespace) -> dict:
+    from scenarios.recording import CameraStream, Recorder, grouped_plots_blueprint
+
+    if args.bone is not None and args.bone_units is None:
+        raise common.UsageError(f"--bone {args.bone} needs --bone-units; allowed: m, mm")
+    target = common.recording_target(args, NAME)
+    t_setup = time.perf_counter()
+    X, handeye_info = handeye_estimate(args, target)
+    runs_out = []
+    series = {}
+    # The 3D world and the depth of one planner's run are recorded (runs share the timeline,
+    # so two arms' worth of poses would overwrite each other); every planner's metrics are.
+    shown = next((p for p in args.planners if p != "static"), args.planners[0])
+    with Recorder("regassist_lab", **target) as rec:
+        for planner in args.planners:
+            run_ = PlannerRun(args, planner, X)
+            prefix = f"{planner}/"
+            if planner == shown:
+                tw = run_.truth.target_world_m
+                rec.send_blueprint(grouped_plots_blueprint(
+                    {m: [f"{p}/{m}" for p in args.planners] for m in PLOTS},
+                    eye_position_m=tw + [-1.0, -1.4, 0.9], look_target_m=tw + [-0.3, 0, 0.3]))
+                rec.log_model_static(run_.sim.model)
+                rec.log_mesh(_bone_path(), run_.model.vertices_m, run_.model.faces,
+                             color=[120, 200, 120, 160])
+                rec.log_text("world/info", f"3D view: planner '{shown}', obstacle "
+                             f"{args.obstacle_speed:g} m/s; plots: {', '.join(args.planners)}",
+                             static=True)
+            stream = CameraStream(rec, args.record_hz, args.max_points)
+            t0 = time.perf_counter()
+            n_vis = 0
+            try:
+                while run_.sim.time_s < run_.duration - 1e-9:
+                    run_.sim.step()
+                    frame = run_.sim.poll_depth()
+                    if frame is not None:
+                        run_.perceive(frame)
+                    run_.control()
+                    run_.measure(frame is not None)
+                    if frame is not None:
+                        n_vis += 1
+                        if n_vis % 3 == 1:  # 10 Hz: two segmentation renders each
+                            run_.series.visible.append(run_.truth.visible_bone_fraction())
+                        _record_plots(rec, run_, prefix)
+                        if planner == shown:
+                            _record_world(rec, stream, run_, frame)
+                wall = time.perf_counter() - t0
+            finally:
+                run_.sim.close()
+            runs_out.append(run_.summary(wall))
+            series[planner] = run_.series
+    figure = args.figure or (Path(target["save_path"]).with_suffix(".png")
+                             if target["save_path"] else common.DEFAULT_OUT_DIR / "lab.png")
+    from scenarios.figures_lab import plot_figure5
+
+    plot_figure5(series, args.obstacle_speed, figure)
+    return {
+        "scenario": NAME,
+        "obstacle_speed_mps": args.obstacle_speed,
+        "crossing_height_m": args.crossing_height_m,
+        "crossing_offset_m": args.crossing_offset_m,
+        "resolution": f"{args.resolution[0]}x{args.resolution[1]}",
+        "ik": args.ik,
+        **handeye_info,
+        "runs": runs_out,
+        "setup_and_run_wall_s": time.perf_counter() - t_setup,
+        "figure": str(figure),
+        "rrd": str(target["save_path"]) if target["save_path"] else None,
+    }
+
+
+def _bone_path() -> str:
+    from scenarios.recording import BONE_REGISTERED
+
+    return BONE_REGISTERED
