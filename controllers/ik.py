@@ -9,6 +9,7 @@ that no joint exceeds its speed limit.  MuJoCo-free: Jacobians in, joint velocit
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -57,16 +58,22 @@ def dls_pinv(J: np.ndarray, damping: Damping | None = None) -> np.ndarray:
     Equal to the Moore-Penrose pseudoinverse ``J^T (J J^T)^-1`` (for full row rank) wherever the
     smallest singular value is at least ``damping.singular_threshold``.
     """
+    return _dls_pinv_sigma(J, damping)[0]
+
+
+def _dls_pinv_sigma(J: np.ndarray, damping: Damping | None) -> tuple[np.ndarray, float]:
+    """:func:`dls_pinv` and the smallest singular value of ``J``."""
     damping = Damping() if damping is None else damping
     J = np.asarray(J, dtype=float)
     if J.ndim != 2 or 0 in J.shape:
         raise ValueError(f"J must be a non-empty 2-D matrix, got shape {J.shape}")
-    if not np.all(np.isfinite(J)):
+    if not np.isfinite(J).all():
         raise ValueError("J must be finite, got NaN or inf entries")
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
-    lam_sq = damping.lambda_sq(float(s[-1]))
+    sigma_min = float(s[-1])
+    lam_sq = damping.lambda_sq(sigma_min)
     inv_s = s / (s * s + lam_sq)
-    return (Vt.T * inv_s) @ U.T
+    return (Vt.T * inv_s) @ U.T, sigma_min
 
 
 def nullspace_projector(J: np.ndarray, J_pinv: np.ndarray) -> np.ndarray:
@@ -118,6 +125,46 @@ def manipulability_gradient(
         w_minus = manipulability(jacobian_fn(q - dq))
         grad[i] = (w_plus - w_minus) / (2.0 * step_rad)
     return grad
+
+
+def serial_manipulability_gradient(J: np.ndarray) -> np.ndarray:
+    """``d w / d q`` (n,) of ``w = sqrt(det(J J^T))`` in closed form, from ``J`` alone.
+
+    ``J`` (6, n) must be the geometric Jacobian (world frame, rows [linear; angular]) of a point
+    fixed on the last link of a serial chain of revolute joints, columns ordered base to tip,
+    ``J_i = [z_i x (p - o_i); z_i]``.  Then (the kinematic Hessian of a serial chain)
+    ``dJ_j/dq_i = [z_i x J_v,j; z_i x z_j]`` for ``i < j``, ``[z_j x J_v,j; 0]`` for ``i = j`` and
+    ``[z_j x J_v,i; 0]`` for ``i > j``, and ``dw/dq_i = w tr(J^+ dJ/dq_i)`` (Jacobi's formula for
+    the derivative of a determinant).  Costs no forward kinematics, unlike
+    :func:`manipulability_gradient`.  Returns zeros where ``w`` is 0 to round-off (at an exact
+    singularity ``w`` is not differentiable).
+    """
+    J = np.asarray(J, dtype=float)
+    if J.ndim != 2 or J.shape[0] != 6 or J.shape[1] < 1:
+        raise ValueError(f"J must have shape (6, n), got {J.shape}")
+    n = J.shape[1]
+    A = J @ J.T
+    try:
+        w = float(np.linalg.cholesky(A).diagonal().prod())  # sqrt(det A) = prod diag(L)
+    except np.linalg.LinAlgError:  # not positive definite: singular to round-off
+        return np.zeros(n)
+    if not w > 1e-12:
+        return np.zeros(n)
+    P = np.linalg.solve(A, J)  # (J^+)^T = A^-1 J: (6, n), column j is row j of J^+
+    # tr(J^+ dJ_i) = sum_j <J^+[j], dJ_i[:, j]>; with the triple-product identity this is
+    # z_i . (sum_{j>=i} Jv_j x Pv_j + sum_{j>i} z_j x Pw_j) + Jv_i . sum_{j<i} Pv_j x z_j,
+    # evaluated column-wise on (3, n) blocks (numpy's per-call overhead dominates at n = 7)
+    Jv, z = J[:3], J[3:]
+    U = np.concatenate([Jv, z, P[:3]], axis=1)
+    V = np.concatenate([P[:3], P[3:], z], axis=1)
+    C = np.empty_like(U)
+    C[0] = U[1] * V[2] - U[2] * V[1]
+    C[1] = U[2] * V[0] - U[0] * V[2]
+    C[2] = U[0] * V[1] - U[1] * V[0]
+    a, b, c = C[:, :n], C[:, n: 2 * n], C[:, 2 * n:]
+    tail = np.cumsum((a + b)[:, ::-1], axis=1)[:, ::-1] - b  # sum_{j>=i} a_j + sum_{j>i} b_j
+    head = np.cumsum(c, axis=1) - c  # sum_{j<i} c_j
+    return w * ((z * tail).sum(axis=0) + (Jv * head).sum(axis=0))
 
 
 def joint_limit_gradient(q: np.ndarray, q_min: np.ndarray, q_max: np.ndarray) -> np.ndarray:
@@ -172,9 +219,13 @@ def _joint_vectors(
     q = np.asarray(q, dtype=float)
     if q.ndim != 1:
         raise ValueError(f"q must be a 1-D joint vector, got shape {q.shape}")
-    q_min = np.broadcast_to(np.asarray(q_min, dtype=float), q.shape)
-    q_max = np.broadcast_to(np.asarray(q_max, dtype=float), q.shape)
-    if not np.all(q_max > q_min):
+    q_min = np.asarray(q_min, dtype=float)
+    q_max = np.asarray(q_max, dtype=float)
+    if q_min.shape != q.shape:
+        q_min = np.broadcast_to(q_min, q.shape)
+    if q_max.shape != q.shape:
+        q_max = np.broadcast_to(q_max, q.shape)
+    if not (q_max > q_min).all():
         raise ValueError(
             f"q_max must exceed q_min for every joint, got q_min={q_min.tolist()}, "
             f"q_max={q_max.tolist()}"
@@ -208,6 +259,27 @@ class FrameFIK:
     damping: Damping = Damping()
     manipulability_gain: float = MANIPULABILITY_GAIN
     joint_limit_gain: float = JOINT_LIMIT_GAIN
+    analytic_manipulability: bool = False
+    """True: the manipulability term uses :func:`serial_manipulability_gradient` of ``J_e``
+    (no ``jacobian_fn`` needed; measured ~40 us against ~300 us for the 14 finite-difference
+    Jacobians of the iiwa); ``J_e`` must then be a serial chain's geometric
+    flange Jacobian.  False: finite differences of ``jacobian_fn`` (left out if it is None)."""
+    limit_margin_rad: float = 0.0
+    """Joint-limit clamping (Baerlocher & Boulic 2004): a joint nearer than this to a limit [rad]
+    whose velocity would take it nearer is locked (its column of ``J_m`` and its ``qdot_0``
+    entry set to 0) and eq. 5 is solved again with the others, at most n times.  With one joint
+    locked the other six still realise the twist exactly.  0 disables it."""
+    position_priority: bool = False
+    """True: F's linear velocity has priority over its angular velocity (Siciliano & Slotine 1991):
+    ``qdot = J_p^+ v_f + (J_w P_p)^+ (omega_f - J_w J_p^+ v_f) + P qdot_0`` with
+    ``P_p = I - J_p^+ J_p`` and ``P`` the projector onto the null space of both.  Where ``J_m`` has
+    full row rank this is exactly eq. 5's ``J_m^+ xdot`` (both are the minimum-norm solution);
+    where it has not (a singularity, or joints locked at their limits) the camera keeps F's
+    origin on the target -- the aim -- and gives up rotation, instead of spreading the error."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.limit_margin_rad) and self.limit_margin_rad >= 0.0):
+            raise ValueError(f"limit_margin_rad must be >= 0, got {self.limit_margin_rad}")
 
     def solve(
         self,
@@ -232,17 +304,62 @@ class FrameFIK:
         if q.shape != (J_m.shape[1],):
             raise ValueError(f"q must have shape ({J_m.shape[1]},) to match J_e, got {q.shape}")
         xdot = np.concatenate([_vec3(v_f, "v_f"), _vec3(omega_f, "omega_f")])
-        J_pinv = dls_pinv(J_m, self.damping)
         qdot_0 = secondary_gradient(
             q,
             q_min,
             q_max,
-            jacobian_fn,
+            None if self.analytic_manipulability else jacobian_fn,
             manipulability_gain=self.manipulability_gain,
             joint_limit_gain=self.joint_limit_gain,
         )
-        qdot = J_pinv @ xdot + nullspace_projector(J_m, J_pinv) @ qdot_0
+        if self.analytic_manipulability and self.manipulability_gain != 0.0:
+            qdot_0 = qdot_0 + self.manipulability_gain * serial_manipulability_gradient(J_e)
+        qdot = self._solve_once(J_m, xdot, qdot_0)
+        if self.limit_margin_rad > 0.0:
+            qdot = self._clamped(q, J_m, xdot, qdot, qdot_0, q_min, q_max)
         return scale_to_limits(qdot, qdot_max)
+
+    def _clamped(
+        self,
+        q: np.ndarray,
+        J_m: np.ndarray,
+        xdot: np.ndarray,
+        qdot: np.ndarray,
+        qdot_0: np.ndarray,
+        q_min: np.ndarray,
+        q_max: np.ndarray,
+    ) -> np.ndarray:
+        q, q_min, q_max = _joint_vectors(q, q_min, q_max)
+        m = self.limit_margin_rad
+        near_low, near_high = q - q_min < m, q_max - q < m
+        locked = np.zeros(q.shape[0], dtype=bool)
+        for _ in range(q.shape[0]):
+            toward = (near_low & (qdot < 0.0)) | (near_high & (qdot > 0.0))
+            new = toward & ~locked
+            if not new.any():
+                break
+            locked |= new
+            J_c = J_m.copy()
+            J_c[:, locked] = 0.0
+            qdot = self._solve_once(J_c, xdot, np.where(locked, 0.0, qdot_0))
+            qdot[locked] = 0.0  # exactly (the solve leaves round-off of ~1e-17 there)
+        return qdot
+
+    def _solve_once(self, J: np.ndarray, xdot: np.ndarray, qdot_0: np.ndarray) -> np.ndarray:
+        """Eq. 5 (or its position-first form) for one Jacobian.  Where ``J`` is undamped (full
+        row rank, sigma_min >= the damping threshold) both forms give the same, minimum-norm
+        solution, so the cheaper eq. 5 is used."""
+        J_pinv, sigma_min = _dls_pinv_sigma(J, self.damping)
+        if not self.position_priority or sigma_min >= self.damping.singular_threshold:
+            return J_pinv @ xdot + nullspace_projector(J, J_pinv) @ qdot_0
+        J_p, J_w = J[:3], J[3:]
+        Jp_pinv = dls_pinv(J_p, self.damping)
+        P_p = nullspace_projector(J_p, Jp_pinv)
+        q_lin = Jp_pinv @ xdot[:3]
+        J_wp = J_w @ P_p
+        Jwp_pinv = dls_pinv(J_wp, self.damping)
+        P = P_p - Jwp_pinv @ J_wp
+        return q_lin + Jwp_pinv @ (xdot[3:] - J_w @ q_lin) + P @ qdot_0
 
 
 def _vec3(v: np.ndarray, name: str) -> np.ndarray:
@@ -275,3 +392,34 @@ def target_feedback(
         if speed > max_speed_mps:
             v_f = v_f * (max_speed_mps / speed)
     return v_f
+
+
+# ------------------------------------------------------------------------------ selection
+IK_NAMES: tuple[str, ...] = ("mink", "pinv")
+"""Selectable frame-F IK variants: "pinv" (eq. 5, :class:`FrameFIK`) and "mink" (a QP,
+:class:`controllers.ik_mink.MinkFrameFIK`)."""
+
+
+PINV_LIMIT_MARGIN_RAD = math.radians(3.0)
+"""Clamping margin of ``make_ik("pinv")`` [rad].  Chosen: the simulator stops commands 1 deg inside
+the limits and the servo trails the command by up to ~1 deg at escape speeds, so clamping at
+3 deg leaves the joint room to stop before the command is clipped (a clipped joint moves F)."""
+
+
+def make_ik(name: str, **kwargs) -> VelocityIK:
+    """The frame-F IK called ``name`` (one of ``IK_NAMES``); ``kwargs`` go to its constructor.
+
+    ``"pinv"`` is :class:`FrameFIK` with the closed-form manipulability gradient, joint-limit
+    clamping at ``PINV_LIMIT_MARGIN_RAD`` and position priority;
+    ``"mink"`` is :class:`controllers.ik_mink.MinkFrameFIK` (mink is imported only then).
+    """
+    if name == "pinv":
+        kwargs.setdefault("analytic_manipulability", True)
+        kwargs.setdefault("limit_margin_rad", PINV_LIMIT_MARGIN_RAD)
+        kwargs.setdefault("position_priority", True)
+        return FrameFIK(**kwargs)
+    if name == "mink":
+        from controllers.ik_mink import MinkFrameFIK
+
+        return MinkFrameFIK(**kwargs)
+    raise ValueError(f"unknown IK '{name}'; allowed: {', '.join(IK_NAMES)}")

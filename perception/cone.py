@@ -71,8 +71,8 @@ class ConeWatchConfig:
     """Points less than this above the table plane are table [m] (chosen: 5 sigma at 1.1 m)."""
     min_points: int = 8
     """Obstacle points a frame needs to count as a detection (chosen: a 2 cm sphere at 0.85 m
-    covers ~580 px at 640x480 and ~145 at 320x240; 8 isolated noise outliers beyond 7 sigma in one
-    frame do not happen)."""
+    gave 508-584 points at 640x480 (measured), a 1 cm one ~145, ~36 at 320x240; Xtion speckle
+    over the empty cone gave 0 points per frame, and at most 4 with a 4 mm bone margin)."""
     enter_frames: int = 2
     """Consecutive detections before the obstacle is present (chosen: 67 ms at 30 Hz)."""
     leave_frames: int = 3
@@ -169,7 +169,7 @@ class ConeObservation:
     """(N, 3) this frame's obstacle points."""
 
     def predict_b(self, time_s: float) -> np.ndarray | None:
-        """``b`` extrapolated with the filtered velocity to ``time_s`` [s] (None without a track)."""
+        """``b`` extrapolated with the filtered velocity to ``time_s`` [s] (None: no track)."""
         if self.b_m is None or self.velocity_mps is None:
             return None
         return self.b_m + self.velocity_mps * (float(time_s) - self.time_s)
@@ -419,7 +419,7 @@ class ConeWatch:
             )
         t_c = np.asarray(target_cam_m, dtype=float)
         if t_c.shape != (3,) or not np.all(np.isfinite(t_c)):
-            raise ValueError(f"target_cam_m must be 3 finite values, got {np.asarray(t_c).tolist()}")
+            raise ValueError(f"target_cam_m must be 3 finite values, got {t_c.tolist()}")
         T_wc = np.eye(4) if T_world_cam is None else np.asarray(T_world_cam, dtype=float)
         R_wc, p_wc = T_wc[:3, :3], T_wc[:3, 3]
         dist = float(np.linalg.norm(t_c))

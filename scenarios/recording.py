@@ -55,6 +55,8 @@ ESCAPE_COMMAND = "world/escape/command"
 HANDS = "world/hands"
 TARGET = "world/target"
 """The registered target (the cone's apex), a point; used by paper-sim."""
+OBSTACLE_DETECTED = "world/obstacle/detected"
+"""The cone watch's obstacle points of the latest depth frame (world frame); used by paper-sim."""
 
 TIMELINE = "sim_time"
 """Timeline of every temporal log: simulated time [s], stored as a rerun duration."""
@@ -895,6 +897,7 @@ __all__ = [
     "HANDS",
     "INFINITE_PLANE_HALF_SIZE_M",
     "LINE_OF_SIGHT",
+    "OBSTACLE_DETECTED",
     "OBSTACLE_POINT",
     "OBSTACLE_VELOCITY",
     "PLANE_THICKNESS_M",
