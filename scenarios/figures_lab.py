@@ -38,3 +38,31 @@ def plot_figure5(series: dict, obstacle_speed_mps: float, path: Path,
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_figure5_grid(series_by_speed: dict, path: Path, half_angle_deg: float = 15.0) -> Path:
+    """Four panels (a-d) like the paper's Figure 5: angle(a, b) against time per obstacle speed,
+    static dashed, planners solid, the cone boundary dotted."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    speeds = sorted(series_by_speed)
+    fig, axes = plt.subplots(1, len(speeds), figsize=(3.2 * len(speeds), 3.4), sharey=True,
+                             squeeze=False)
+    for ax, v, letter in zip(axes[0], speeds, "abcdefgh", strict=False):
+        for name, s in series_by_speed[v].items():
+            style = dict(color="black", linestyle="--") if name == "static" else {}
+            ax.plot(np.asarray(s.t_s), np.asarray(s.angle_deg), label=name, **style)
+        ax.axhline(half_angle_deg, color="black", linestyle=":", linewidth=1)
+        ax.set_title(f"({letter}) {v:g} m/s")
+        ax.set_xlabel("time [s]")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("angle(a, b) [deg]")
+    axes[0][-1].legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

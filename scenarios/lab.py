@@ -78,6 +78,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="poses of a start-up calibration (default 8)")
     p.add_argument("--figure", type=Path, default=None,
                    help="PNG like the paper's Figure 5 (default: beside the recording)")
+    p.add_argument("--series", type=Path, default=None,
+                   help="time series of every planner as .npz (default: beside the figure)")
     common.add_sim_args(p)
     common.add_recording_args(p)
 
@@ -92,6 +94,23 @@ class Series:
     in_crossing: list[bool] = field(default_factory=list)
     visible: list[float] = field(default_factory=list)
     reg_err_mm: list[float] = field(default_factory=list)
+
+
+def save_series(series: dict[str, Series], path: Path) -> None:
+    """``<planner>/<field>`` arrays in one .npz (read back by :func:`load_series`)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **{f"{p}/{k}": np.asarray(getattr(s, k), dtype=float)
+                                 for p, s in series.items()
+                                 for k in ("t_s", "los_m", "angle_deg")})
+
+
+def load_series(path: Path) -> dict[str, Series]:
+    out: dict[str, Series] = {}
+    with np.load(path) as z:
+        for key in z.files:
+            planner, name = key.split("/")
+            setattr(out.setdefault(planner, Series()), name, z[key].tolist())
+    return out
 
 
 def _los_distance(p: np.ndarray, a0: np.ndarray, a1: np.ndarray) -> float:
@@ -455,6 +474,8 @@ def run(args: argparse.Namespace) -> dict:
     from scenarios.figures_lab import plot_figure5
 
     plot_figure5(series, args.obstacle_speed, figure)
+    series_path = args.series or figure.with_suffix(".npz")
+    save_series(series, series_path)
     return {
         "scenario": NAME,
         "obstacle_speed_mps": args.obstacle_speed,
@@ -466,6 +487,7 @@ def run(args: argparse.Namespace) -> dict:
         "runs": runs_out,
         "setup_and_run_wall_s": time.perf_counter() - t_setup,
         "figure": str(figure),
+        "series": str(series_path),
         "rrd": str(target["save_path"]) if target["save_path"] else None,
     }
 

@@ -1,0 +1,150 @@
+"""``regassist reproduce``: regenerate every figure of the paper with one command.
+
+1. Figure 3 (simulation study): ``paper-sim`` in kinematic mode on the paper's parameters
+   (``--robot`` adds the robot-mode study, about 1.5 min more at 320x240 on 2 cores).
+2. Figures 4–5 (lab experiment): a hand-eye calibration, stored once, then ``lab`` with the
+   static and paper planners at 0.1, 0.2, 0.3 and 0.4 m/s, run ``--jobs`` at a time, and a
+   four-panel figure like Figure 5.
+
+Everything goes under ``--out``: the figures, each run's summary and recording, and
+``REPORT.md`` with the numbers these runs produced.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+from scenarios import common
+
+NAME = "reproduce"
+HELP = "regenerate the paper's figures (3 and 5) and a report of their numbers"
+SPEEDS_MPS = (0.1, 0.2, 0.3, 0.4)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=common.DEFAULT_OUT_DIR / "reproduce")
+    p.add_argument("--jobs", type=int, default=2, help="lab runs in parallel (default 2)")
+    p.add_argument("--speeds", default=",".join(map(str, SPEEDS_MPS)),
+                   help="obstacle speeds of the lab runs [m/s] (default 0.1,0.2,0.3,0.4)")
+    p.add_argument("--resolution", type=common.resolution, default=(320, 240),
+                   help="depth mode of the lab runs (default 320x240)")
+    p.add_argument("--robot", action="store_true", help="also run paper-sim in robot mode")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
+
+
+def _speeds(text: str) -> list[float]:
+    try:
+        speeds = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise common.UsageError(f"--speeds '{text}' must be a comma list of numbers") from None
+    if not speeds or any(not 0 < v <= 1.0 for v in speeds):
+        raise common.UsageError(f"--speeds '{text}': each speed must be in (0, 1] m/s")
+    return speeds
+
+
+def _run_cli(argv: list[str]) -> dict:
+    """One scenario in this (worker) process; returns its summary."""
+    import sim  # noqa: F401
+    from scenarios.cli import build_parser
+
+    ns = build_parser().parse_args(argv)
+    ns.rest = []
+    return ns._module.run(ns)
+
+
+def run(args: argparse.Namespace) -> dict:
+    if args.jobs < 1:
+        raise common.UsageError(f"--jobs {args.jobs} must be >= 1")
+    speeds = _speeds(args.speeds)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    res = f"{args.resolution[0]}x{args.resolution[1]}"
+    fig3 = _run_cli(["paper-sim", "--json", "--mode", "kinematic",
+                     "--csv", str(out / "figure3.csv"), "--png", str(out / "figure3.png"),
+                     "--save", str(out / "figure3.rrd")])
+    robot = None
+    if args.robot:
+        robot = _run_cli(["paper-sim", "--json", "--mode", "robot", "--resolution", res,
+                          "--csv", str(out / "figure3_robot.csv"),
+                          "--png", str(out / "figure3_robot.png"),
+                          "--save", str(out / "figure3_robot.rrd")])
+    # One calibration, stored, shared by every lab run.
+    handeye = out / "handeye.json"
+    lab_common = ["--resolution", res, "--seed", str(args.seed), "--handeye", str(handeye),
+                  "--planners", "static,paper"]
+    if not handeye.exists():
+        from scenarios.lab import handeye_estimate
+
+        ns = build_lab_namespace(lab_common)
+        handeye_estimate(ns, {})
+    argvs = [["lab", "--obstacle-speed", str(v), *lab_common,
+              "--save", str(out / f"lab_{v:g}mps.rrd"), "--figure", str(out / f"lab_{v:g}mps.png")]
+             for v in speeds]
+    if args.jobs == 1:
+        labs = [_run_cli(a) for a in argvs]
+    else:
+        with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn")) as pool:
+            labs = list(pool.map(_run_cli, argvs))
+    from scenarios.figures_lab import plot_figure5_grid
+    from scenarios.lab import load_series
+
+    fig5 = plot_figure5_grid({s["obstacle_speed_mps"]: load_series(Path(s["series"]))
+                              for s in labs}, out / "figure5.png")
+    for s, v in zip(labs, speeds, strict=True):
+        (out / f"lab_{v:g}mps.json").write_text(json.dumps(s, default=str))
+    report = write_report(out, fig3, robot, labs)
+    return {"scenario": NAME, "out": str(out), "figure3": str(out / "figure3.png"),
+            "figure5": str(fig5), "report": str(report), "lab_runs": len(labs),
+            "wall_time_s": time.perf_counter() - t0}
+
+
+def build_lab_namespace(lab_argv: list[str]) -> argparse.Namespace:
+    from scenarios.cli import build_parser
+
+    ns = build_parser().parse_args(["lab", *lab_argv])
+    return ns
+
+
+def write_report(out: Path, fig3: dict, robot: dict | None, labs: list[dict]) -> Path:
+    lines = ["# regassist: the paper's figures, regenerated", "",
+             "Numbers computed by `regassist reproduce` in this run.", "",
+             "## Figure 3: simulation study (kinematic mode)", "",
+             "| speed ratio | offset [deg] | planner | min angle [deg] | penetration [deg] | "
+             "reduction |", "|---|---|---|---|---|---|"]
+    for c in fig3["cases"]:
+        red = "" if c["reduction"] is None else f"{c['reduction']:.3f}"
+        lines.append(f"| {c['speed_ratio']:g} | {c['offset_deg']:g} | {c['planner']} | "
+                     f"{c['min_angle_deg']:.2f} | {c['penetration_deg']:.2f} | {red} |")
+    if robot is not None:
+        lines += ["", "## Figure 3, robot mode", "", "| speed ratio | offset [deg] | planner | "
+                  "reduction |", "|---|---|---|---|"]
+        for c in robot["cases"]:
+            red = "" if c["reduction"] is None else f"{c['reduction']:.3f}"
+            lines.append(f"| {c['speed_ratio']:g} | {c['offset_deg']:g} | {c['planner']} | "
+                         f"{red} |")
+    lines += ["", "## Figure 5: lab experiment", "",
+              "| speed [m/s] | planner | LOS distance mean [mm] | min angle [deg] | "
+              "visible min | reg. error median / max [mm] | contacts |",
+              "|---|---|---|---|---|---|---|"]
+    for s in labs:
+        for r in s["runs"]:
+            los = r["los_distance_mean_m"]
+            lines.append(
+                f"| {s['obstacle_speed_mps']:g} | {r['planner']} | "
+                f"{'' if los is None else f'{los * 1e3:.1f}'} | {r['angle_min_deg']:.2f} | "
+                f"{r['visible_fraction_min']:.2f} | {r['registration_error_mm_median']:.2f} / "
+                f"{r['registration_error_mm_max']:.2f} | {r['arm_contacts']} |")
+        runs = {r["planner"]: r for r in s["runs"]}
+        if "static" in runs and "paper" in runs and runs["static"]["los_distance_mean_m"]:
+            ratio = runs["paper"]["los_distance_mean_m"] / runs["static"]["los_distance_mean_m"]
+            lines.append(f"|  | paper / static | {ratio:.2f}x | | | | |")
+    path = out / "REPORT.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
