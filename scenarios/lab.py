@@ -80,8 +80,35 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="PNG like the paper's Figure 5 (default: beside the recording)")
     p.add_argument("--series", type=Path, default=None,
                    help="time series of every planner as .npz (default: beside the figure)")
+    f = p.add_argument_group("faults (sensor-side, injected before perception sees a frame)")
+    f.add_argument("--depth-dropout", type=_fraction, default=0.0,
+                   help="fraction of depth pixels randomly invalid in every frame (0-1)")
+    f.add_argument("--frame-drop", type=_fraction, default=0.0,
+                   help="fraction of depth frames randomly lost (0-1)")
+    f.add_argument("--occlude-s", type=_interval, default=None, metavar="START:END",
+                   help="the bone fully hidden (its pixels invalid) from START to END [s]")
     common.add_sim_args(p)
     common.add_recording_args(p)
+
+
+def _fraction(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not 0.0 <= v < 1.0:
+        raise argparse.ArgumentTypeError(f"{text} must be a fraction in [0, 1)")
+    return v
+
+
+def _interval(text: str) -> tuple[float, float]:
+    try:
+        a, b = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' must be START:END in seconds") from None
+    if not (0.0 <= a < b and math.isfinite(b)):
+        raise argparse.ArgumentTypeError(f"'{text}' needs 0 <= START < END [s]")
+    return a, b
 
 
 @dataclass
@@ -221,6 +248,31 @@ class PlannerRun:
         self.last_obs = None
         self.last_cmd = np.zeros(3)
         self.tracking_ms: list[float] = []
+        self.fault_rng = np.random.default_rng(args.seed + 7919)
+        self.dropped_frames = 0
+        self.frames_without_pose = 0
+        self.lost_during_occlusion = False
+        self.reacquire_s: float | None = None
+        self.wrong_pose_frames = 0
+
+    def inject_faults(self, frame):
+        """The sensor faults of the options: None for a dropped frame, else the frame with
+        invalid pixels. The occlusion uses the true segmentation (it is the simulated world
+        hiding the bone, like a drape), perception only sees the resulting depth."""
+        from dataclasses import replace
+
+        a = self.args
+        if a.frame_drop and self.fault_rng.random() < a.frame_drop:
+            self.dropped_frames += 1
+            return None
+        depth = frame.depth_m
+        if a.depth_dropout:
+            depth = depth.copy()
+            depth[self.fault_rng.random(depth.shape) < a.depth_dropout] = 0.0
+        if a.occlude_s is not None and a.occlude_s[0] <= frame.time_s < a.occlude_s[1]:
+            depth = depth.copy()
+            depth[np.isin(self.truth.segmentation(), self.truth.bone_geom_ids())] = 0.0
+        return replace(frame, depth_m=depth) if depth is not frame.depth_m else frame
 
     def _flange(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         st = self.arm.flange(q)
@@ -231,7 +283,16 @@ class PlannerRun:
         q = self.sim.joint_positions("iiwa")
         T_wc = self.arm.flange(q).T_base_flange @ self.X
         res = self.tracker.update(frame.depth_m, frame.intrinsics, T_wc)
-        self.tracking_ms.append(res.latency_s * 1e3 if hasattr(res, "latency_s") else 0.0)
+        self.tracking_ms.append(res.latency_s * 1e3)
+        occ = self.args.occlude_s
+        hidden = occ is not None and occ[0] <= frame.time_s < occ[1]
+        if hidden and res.tracking:
+            self.wrong_pose_frames += 1  # a pose reported while the bone cannot be seen
+        if hidden and not res.tracking:
+            self.lost_during_occlusion = True
+        if (occ is not None and frame.time_s >= occ[1] and res.tracking
+                and self.reacquire_s is None):
+            self.reacquire_s = frame.time_s - occ[1]
         if res.tracking and res.pose is not None:
             self.T_cb = res.pose
             c = self.model.centre_m
@@ -241,6 +302,7 @@ class PlannerRun:
                 self.orbit.lock(q, self.target_est)
         else:
             self.T_cb = None
+            self.frames_without_pose += 1
             if self.registered:
                 self.lost_frames += 1
         if self.target_est is None:
@@ -341,9 +403,14 @@ class PlannerRun:
             "registration_error_mm_median": float(np.median(err)) if err.size else None,
             "registration_error_mm_max": float(err.max()) if err.size else None,
             "tracking_lost_frames": self.lost_frames,
+            "frames_without_pose": self.frames_without_pose,
             "tracking_ms_median": float(np.median(self.tracking_ms)) if self.tracking_ms
             else None,
             "detection_latency_ms": latency,
+            "dropped_frames": self.dropped_frames,
+            "occlusion_lost": self.lost_during_occlusion if self.args.occlude_s else None,
+            "occlusion_pose_frames": self.wrong_pose_frames if self.args.occlude_s else None,
+            "reacquire_after_occlusion_s": self.reacquire_s,
             "arm_contacts": self.contacts,
             "joint_limit_violations": self.limit_violations,
             "sim_time_s": round(self.sim.time_s, 6),
@@ -453,8 +520,9 @@ def run(args: argparse.Namespace) -> dict:
                 while run_.sim.time_s < run_.duration - 1e-9:
                     run_.sim.step()
                     frame = run_.sim.poll_depth()
-                    if frame is not None:
-                        run_.perceive(frame)
+                    seen = run_.inject_faults(frame) if frame is not None else None
+                    if seen is not None:
+                        run_.perceive(seen)
                     run_.control()
                     run_.measure(frame is not None)
                     if frame is not None:

@@ -52,3 +52,26 @@ def test_lab_bad_input(argv, message, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_faults_trigger_loss_and_reacquisition(tmp_path):
+    def lab(*extra):
+        proc = subprocess.run(
+            [sys.executable, "-m", "scenarios", "lab", "--resolution", "320x240",
+             "--obstacle-speed", "0.4", "--planners", "static", "--handeye",
+             str(tmp_path / "he.json"), "--calibration-poses", "6", "--duration", "3.5",
+             "--save", str(tmp_path / "f.rrd"), "--json", *extra],
+            capture_output=True, text=True, cwd=tmp_path, timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        return json.loads(proc.stdout)["runs"][0]
+
+    r = lab("--occlude-s", "1.0:2.0", "--frame-drop", "0.2")
+    assert r["occlusion_lost"] is True
+    assert r["occlusion_pose_frames"] == 0  # never a pose while the bone is hidden
+    assert r["reacquire_after_occlusion_s"] is not None and r["reacquire_after_occlusion_s"] <= 1.0
+    assert r["dropped_frames"] > 5
+    assert r["registration_error_mm_max"] < 5.0  # what was reported as valid was right
+    r = lab("--depth-dropout", "0.99")  # ~7 bone points a frame: no pose can be trusted
+    assert r["frames_without_pose"] > 90
+    assert r["registration_error_mm_max"] is None or r["registration_error_mm_max"] < 5.0
