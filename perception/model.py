@@ -30,8 +30,8 @@ __all__ = [
 
 #: Mean distance between surface samples [m]. Chosen: 1.5 mm is below the 2-5 mm voxel sizes the
 #: registration downsamples the scene to, so the model is never the coarser of the two, and it
-#: keeps the femur at ~9,000 samples (202 cm², assets/knee/README.md), which Open3D's KD-tree
-#: builds in about a millisecond (measured in benchmarks/registration.py's set-up).
+#: keeps the femur at ~9,000 samples (202 cm², assets/knee/README.md): sampled in 60 ms once,
+#: 2 ms for an Open3D KD-tree over them (measured on this machine).
 DEFAULT_SPACING_M = 0.0015
 # Seed of the sample generator: any fixed value makes the model reproducible. Chosen.
 _SAMPLE_SEED = 20170101

@@ -10,23 +10,32 @@ Pipeline, all point-cloud work through Open3D (``perception._open3d.o3d``):
    fast global registration (``registration_fgr_based_on_feature_matching``), parameters scaled
    from the voxel size.
 4. **fine** — ICP (Open3D ``registration_icp``), point-to-plane (default) or point-to-point, first
-   on the downsampled scene, then on all cropped points.
-5. **verify** — every refined hypothesis is checked: enough scene points near the model surface
-   (fitness and inlier RMSE at ``inlier_distance_m``), and the free-space test against the depth
-   image: the model placed at the hypothesis must not stand in front of what the camera saw
-   (a surface seen *behind* the model means the camera looked through where the model would be).
-   Up to ``max_hypotheses`` coarse hypotheses (differently seeded) are tried until one passes.
+   on the downsampled scene (correspondences up to 3 voxels), then on every cropped point (up to
+   the inlier distance).
+5. **verify** — every refined hypothesis is tested (:func:`verify`), and up to
+   ``max_hypotheses`` differently seeded coarse hypotheses are tried until one passes:
+
+   - *local fitness*: of the scene points near the model (within twice the inlier distance),
+     the fraction on it (within the inlier distance); and their RMS distance;
+   - *free space*: the model at the hypothesis must not stand in front of what the camera saw —
+     a surface seen *behind* the model means the camera looked through where the model would be;
+     nor may it sink into the table;
+   - *support*: most of the model's camera-facing surface must have been seen;
+   - *conditioning*: the predicted TRE of the fit (:func:`tre_sigma`, from the points' geometry
+     and the sensor's noise) must be small: a few points on a patch that can slide do not pin
+     the bone down even when they fit.
 
 The scene cloud is the ICP *source* and the model the *target*, so fitness is "the fraction of
-what the camera saw near the bone that the model explains" (robust to the bone's far side being
-unseen) and point-to-plane uses the mesh's exact normals. ICP then returns T_bone_cam; the result
-reports its inverse, ``T_cam_bone``.
+what the camera saw that the model explains" (the bone's far side, never seen, does not count)
+and point-to-plane uses the mesh's exact normals. ICP returns T_bone_cam; results report its
+inverse, ``T_cam_bone``. A rejected result has no pose (``pose`` is None and ``T_cam_bone``
+raises :class:`RejectedPoseError`).
 
 Determinism: Open3D's RANSAC, FGR and plane segmentation draw from Open3D's own generator, which
-is seeded (``o3d.utility.random.seed``) before every call from ``RegistrationConfig.seed``;
-Open3D's RANSAC runs its iterations in parallel threads, so with more than one thread the
-hypothesis it returns can differ between runs even with the seed fixed (single-threaded runs,
-``OMP_NUM_THREADS=1``, repeat bit for bit).
+is seeded (``o3d.utility.random.seed``) before every call from ``RegistrationConfig.seed``.
+Results still differ in the last digits between runs (measured: TRE within 0.002 mm, one
+scene point more or less after table removal, the same verdicts), because Open3D's parallel
+loops sum in a varying order, also with ``OMP_NUM_THREADS=1``. They are not bit-reproducible.
 """
 
 from __future__ import annotations
@@ -57,7 +66,11 @@ __all__ = [
     "RegistrationResult",
     "RejectedPoseError",
     "Verification",
+    "as_cloud",
+    "below_table",
+    "depth_agreement",
     "model_cloud",
+    "model_down",
     "refine",
     "register",
     "verify",
@@ -78,21 +91,45 @@ def _depth_sigma_m(z_m: np.ndarray | float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class RegistrationConfig:
-    """Parameters of :func:`register` [m, deg, counts]. Defaults chosen by measurement, see
-    docs/registration.md."""
+    """Parameters of :func:`register` and :func:`verify` [m, deg, counts].
+
+    Defaults were chosen by measurement (docs/registration.md has the tables): the phantom at
+    1.1 m with Xtion noise, random poses on the table.
+
+    - ``voxel_m`` 5 mm: at 4 mm one RANSAC found the femur in 28 % of 320×240 views against
+      58 % at 5 mm and 60 % at 6 mm; the knee study at 4 mm took 3× as long for the same TRE.
+    - RANSAC without the mutual filter and with a 30° normal checker: one hypothesis succeeded
+      in 90 % (320×240) / 98 % (640×480) of femur views, against 58 % / 87 % with the mutual
+      filter and no normal checker.
+    - ``min_fitness`` 0.95 (local fitness), ``max_free_space_violation`` 0.02, ``min_support``
+      0.8: over 355 correct and 857 wrong refined hypotheses (femur, knee, real femur and tibia,
+      sphere and box decoys; 640×480 and 320×240; with and without noise) correct ones had local
+      fitness ≥ 0.987, violation ≤ 0.009 and support ≥ 0.961; every wrong one failed at least
+      one of the three.
+    - ``max_tre_sigma_m`` 1 mm: unoccluded views predict 0.2-0.8 mm (femur, 640×480 to 320×240).
+    - inlier distance ``max(inlier_distance_m, 2.5 σ_z)`` at the scene's median depth, σ_z the
+      sensor's axial noise (DESIGN.md §5): 5.3 mm at 1.1 m.
+    """
 
     voxel_m: float = 0.005
     method: str = "ransac"
     icp: str = "plane"
-    max_hypotheses: int = 4
+    max_hypotheses: int = 5
+    feature_radius_voxels: float = 5.0
+    normal_radius_voxels: float = 2.0
     ransac_max_iterations: int = 100_000
     ransac_confidence: float = 0.999
+    ransac_normal_angle_deg: float = 30.0
     icp_max_iterations: int = 30
-    inlier_distance_m: float = 0.005
-    min_fitness: float = 0.85
-    max_inlier_rmse_m: float = 0.0026
+    inlier_distance_m: float = 0.004
+    min_fitness: float = 0.95
+    local_distance_factor: float = 2.0
+    max_rmse_fraction: float = 0.5
     free_space_margin_m: float = 0.008
-    max_free_space_violation: float = 0.05
+    max_incidence_deg: float = 70.0
+    max_free_space_violation: float = 0.02
+    min_support: float = 0.8
+    max_tre_sigma_m: float = 0.001
     min_correspondences: int = MIN_POINTS
     seed: int = 0
 
@@ -110,18 +147,28 @@ class RegistrationConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0 < self.ransac_confidence < 1:
             raise ValueError(f"ransac_confidence {self.ransac_confidence} must be in (0, 1)")
+        for name in ("min_fitness", "max_free_space_violation", "min_support",
+                     "max_rmse_fraction"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"{name} {getattr(self, name)} must be in [0, 1]")
+
+    def inlier_distance_at(self, depth_m: float) -> float:
+        """Inlier distance [m] for a scene at planar depth ``depth_m``."""
+        return max(self.inlier_distance_m, 2.5 * float(_depth_sigma_m(depth_m)))
 
 
 @dataclass(frozen=True)
 class Verification:
     """How well one pose explains the scene (see module doc)."""
 
-    fitness: float  # fraction of scene points within inlier_distance_m of the model
+    fitness: float  # fraction of the cropped scene points within the inlier distance
+    local_fitness: float  # the same among the scene points near the model (see config)
     inlier_rmse_m: float  # RMS distance of those points [m]
     correspondences: int  # number of those points
     free_space_violation: float  # fraction of visible model samples in front of the seen surface
     support: float  # fraction of visible model samples on the seen surface
     below_table: float  # fraction of model samples inside the table
+    tre_sigma_m: float  # predicted RMS TRE from the points' geometry and the sensor noise [m]
     reason: str  # "" when every test passed, else the first failed test
 
     @property
@@ -131,17 +178,18 @@ class Verification:
 
 @dataclass(frozen=True, eq=False)
 class RegistrationResult:
-    """Outcome of :func:`register`. ``T_cam_bone`` exists only when the verdict is accepted."""
+    """Outcome of :func:`register`. ``T_cam_bone`` exists only when the verdict is accepted:
+    reading it from a rejected result raises :class:`RejectedPoseError`, and ``pose`` is None."""
 
     verdict: str  # "accepted" or "rejected"
     reason: str  # why it was rejected ("" when accepted)
-    fitness: float
-    inlier_rmse_m: float
-    correspondences: int
-    free_space_violation: float
+    verification: Verification  # of the best hypothesis (all zero if none was formed)
     hypotheses: int  # coarse hypotheses tried
     n_scene_points: int  # points after cropping and table removal (0 if cropping failed)
-    times_s: dict[str, float] = field(default_factory=dict)
+    times_s: dict[str, float] = field(default_factory=dict)  # crop, features, coarse, fine,
+    # verify, total [s]
+    scene_points_cam: np.ndarray | None = field(default=None, repr=False)  # (N, 3) the cropped
+    # scene registered against [m, C]; None if cropping failed
     _T_cam_bone: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
@@ -165,18 +213,31 @@ class RegistrationResult:
 
     @property
     def T_cam_bone(self) -> np.ndarray:
-        """The bone pose in the camera frame (4×4); raises :class:`RejectedPoseError` if
-        rejected."""
+        """The bone pose in the camera frame (4×4, read-only); raises
+        :class:`RejectedPoseError` if the registration was rejected."""
         if self._T_cam_bone is None:
             raise RejectedPoseError(f"registration was rejected ({self.reason}); it has no pose")
         return self._T_cam_bone
+
+    @property
+    def fitness(self) -> float:
+        return self.verification.fitness
+
+    @property
+    def inlier_rmse_m(self) -> float:
+        return self.verification.inlier_rmse_m
+
+    @property
+    def correspondences(self) -> int:
+        return self.verification.correspondences
 
 
 # --------------------------------------------------------------------------------------------
 # Open3D helpers
 
 
-def _cloud(points: np.ndarray, normals: np.ndarray | None = None):
+def as_cloud(points: np.ndarray, normals: np.ndarray | None = None):
+    """An Open3D point cloud of (N, 3) points [m] (and normals)."""
     lib = o3d()
     # np.array copies: Open3D refuses read-only buffers (the model's arrays are frozen)
     pcd = lib.geometry.PointCloud(lib.utility.Vector3dVector(np.array(points, float)))
@@ -185,65 +246,77 @@ def _cloud(points: np.ndarray, normals: np.ndarray | None = None):
     return pcd
 
 
-def _fpfh(pcd, voxel_m: float):
+def _fpfh(pcd, radius_m: float):
     lib = o3d()
     return lib.pipelines.registration.compute_fpfh_feature(
-        pcd, lib.geometry.KDTreeSearchParamHybrid(radius=5.0 * voxel_m, max_nn=100))
+        pcd, lib.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=100))
 
 
 def model_cloud(model: BoneModel):
     """The model's dense samples as an Open3D cloud with normals (cached in the model)."""
     if "dense" not in model.cache:
-        model.cache["dense"] = _cloud(model.points_m, model.normals)
+        model.cache["dense"] = as_cloud(model.points_m, model.normals)
     return model.cache["dense"]
 
 
-def _model_features(model: BoneModel, voxel_m: float):
-    """(downsampled model cloud, its FPFH), once per voxel size."""
-    key = ("fpfh", round(voxel_m, 6))
+def model_down(model: BoneModel, voxel_m: float):
+    """The model voxel-downsampled (normals averaged and renormalised), cached per size."""
+    key = ("down", round(voxel_m, 6))
     if key not in model.cache:
         down = model_cloud(model).voxel_down_sample(voxel_m)
         down.normalize_normals()
-        model.cache[key] = (down, _fpfh(down, voxel_m))
+        model.cache[key] = down
     return model.cache[key]
 
 
-def _visible_samples(model: BoneModel, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
-    down, _ = _model_features(model, voxel_m)
-    return np.asarray(down.points), np.asarray(down.normals)
+def _model_fpfh(model: BoneModel, voxel_m: float, radius_m: float):
+    key = ("fpfh", round(voxel_m, 6), round(radius_m, 6))
+    if key not in model.cache:
+        model.cache[key] = _fpfh(model_down(model, voxel_m), radius_m)
+    return model.cache[key]
+
+
+def _check_sample_size(voxel_m: float) -> float:
+    # visibility tests use the model at 5 mm: ~1,000 samples for the femur, enough to measure
+    # a 2 % violation and cheap to project (well under 1 ms). Chosen.
+    return max(voxel_m, 0.005)
 
 
 # --------------------------------------------------------------------------------------------
 # Stages
 
 
-def _scene_features(points_cam: np.ndarray, voxel_m: float):
+def _scene_features(points_cam: np.ndarray, cfg: RegistrationConfig):
     lib = o3d()
-    down = _cloud(points_cam).voxel_down_sample(voxel_m)
-    down.estimate_normals(lib.geometry.KDTreeSearchParamHybrid(radius=2.0 * voxel_m, max_nn=30))
+    v = cfg.voxel_m
+    down = as_cloud(points_cam).voxel_down_sample(v)
+    down.estimate_normals(lib.geometry.KDTreeSearchParamHybrid(
+        radius=cfg.normal_radius_voxels * v, max_nn=30))
     down.orient_normals_towards_camera_location(np.zeros(3))
-    return down, _fpfh(down, voxel_m)
+    return down, _fpfh(down, cfg.feature_radius_voxels * v)
 
 
 def _coarse(scene_down, scene_fpfh, model: BoneModel, cfg: RegistrationConfig,
             seed: int) -> np.ndarray:
-    """One coarse hypothesis T_bone_cam."""
+    """One coarse hypothesis T_bone_cam (scene → model)."""
     lib = o3d()
     reg = lib.pipelines.registration
-    model_down, model_fpfh = _model_features(model, cfg.voxel_m)
+    v = cfg.voxel_m
+    target = model_down(model, v)
+    target_fpfh = _model_fpfh(model, v, cfg.feature_radius_voxels * v)
     lib.utility.random.seed(seed)
-    dist = 1.5 * cfg.voxel_m
+    dist = 1.5 * v
     if cfg.method == "fgr":
         res = reg.registration_fgr_based_on_feature_matching(
-            scene_down, model_down, scene_fpfh, model_fpfh,
-            reg.FastGlobalRegistrationOption(maximum_correspondence_distance=dist,
-                                             seed=seed))
+            scene_down, target, scene_fpfh, target_fpfh,
+            reg.FastGlobalRegistrationOption(maximum_correspondence_distance=dist))
     else:
         res = reg.registration_ransac_based_on_feature_matching(
-            scene_down, model_down, scene_fpfh, model_fpfh, True, dist,
+            scene_down, target, scene_fpfh, target_fpfh, False, dist,
             reg.TransformationEstimationPointToPoint(False), 3,
             [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
-             reg.CorrespondenceCheckerBasedOnDistance(dist)],
+             reg.CorrespondenceCheckerBasedOnDistance(dist),
+             reg.CorrespondenceCheckerBasedOnNormal(math.radians(cfg.ransac_normal_angle_deg))],
             reg.RANSACConvergenceCriteria(cfg.ransac_max_iterations, cfg.ransac_confidence))
     return np.asarray(res.transformation)
 
@@ -255,108 +328,194 @@ def _estimation(kind: str):
     return reg.TransformationEstimationPointToPlane()
 
 
-def refine(scene_points_cam: np.ndarray | object, model: BoneModel, T_bone_cam_init: np.ndarray,
-           max_distance_m: float, icp: str = "plane", max_iterations: int = 30) -> np.ndarray:
-    """ICP from ``T_bone_cam_init``: scene (source) onto the model's dense samples (target).
-
-    ``scene_points_cam`` is an (N, 3) array or an Open3D cloud. Returns T_bone_cam.
-    """
+def refine(scene, target, T_bone_cam_init: np.ndarray, max_distance_m: float,
+           icp: str = "plane", max_iterations: int = 30) -> np.ndarray:
+    """ICP from ``T_bone_cam_init``: the scene (source, an (N, 3) array in C or an Open3D cloud)
+    onto ``target`` (a :class:`BoneModel`, or an Open3D cloud with normals in the bone frame).
+    Returns T_bone_cam."""
     reg = o3d().pipelines.registration
-    src = scene_points_cam if hasattr(scene_points_cam, "points") else _cloud(scene_points_cam)
+    src = scene if hasattr(scene, "points") else as_cloud(scene)
+    tgt = model_cloud(target) if isinstance(target, BoneModel) else target
     res = reg.registration_icp(
-        src, model_cloud(model), max_distance_m, np.asarray(T_bone_cam_init, float),
-        _estimation(icp), reg.ICPConvergenceCriteria(1e-6, 1e-6, max_iterations))
+        src, tgt, max_distance_m, np.asarray(T_bone_cam_init, float), _estimation(icp),
+        reg.ICPConvergenceCriteria(1e-6, 1e-6, max_iterations))
     return np.asarray(res.transformation)
 
 
+def _model_nns(model: BoneModel):
+    """Open3D's nearest-neighbour index over the model's dense samples, built once per model."""
+    if "nns" not in model.cache:
+        lib = o3d()
+        nns = lib.core.nns.NearestNeighborSearch(lib.core.Tensor(np.array(model.points_m)))
+        nns.knn_index()
+        model.cache["nns"] = nns
+    return model.cache["nns"]
+
+
+def scene_distances(T_cam_bone: np.ndarray, scene, model: BoneModel,
+                    return_index: bool = False):
+    """Distance [m] of every scene point (Open3D cloud or (N, 3) array in C) to the nearest
+    model sample; with ``return_index`` also (that sample's index, the points in the bone
+    frame)."""
+    pts = np.asarray(scene.points) if hasattr(scene, "points") else np.asarray(scene)
+    T = inv_T(T_cam_bone)
+    pb = np.ascontiguousarray(pts @ T[:3, :3].T + T[:3, 3])
+    if len(pb) == 0:
+        empty = np.zeros(0)
+        return (empty, np.zeros(0, int), pb) if return_index else empty
+    idx, d2 = _model_nns(model).knn_search(o3d().core.Tensor(pb), 1)
+    d = np.sqrt(d2.numpy()[:, 0])
+    return (d, idx.numpy()[:, 0], pb) if return_index else d
+
+
+def tre_sigma(points_bone: np.ndarray, normals_bone: np.ndarray, sigma_m: float,
+              model: BoneModel) -> float:
+    """Predicted RMS target registration error [m] of a point-to-plane fit.
+
+    The fit's Gauss-Newton normal matrix H = Σ JᵢᵀJᵢ, Jᵢ = [(pᵢ × nᵢ)ᵀ, nᵢᵀ] (rotation, then
+    translation, about the bone frame's origin), gives the pose covariance σ² H⁻¹ for residuals
+    of standard deviation σ. Propagated to the model's vertices v (δv = δt − [v]× δθ) and
+    averaged, it says how well the points seen pin the bone down: it grows when they cover
+    only a part of it that can slide (a cylinder-like shaft, a small visible patch).
+    """
+    if len(points_bone) < 6:
+        return math.inf
+    c = model.centre_m  # about the centre: better conditioned than a far-away file origin
+    p = points_bone - c
+    J = np.hstack([np.cross(p, normals_bone), normals_bone])
+    H = J.T @ J
+    try:
+        cov = sigma_m**2 * np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        return math.inf
+    v = model.vertices_m[:: max(1, len(model.vertices_m) // 200)] - c
+    # δv = δt − [v]× δθ: A_v = [−[v]×, I]; E|δv|² = tr(A_v cov A_vᵀ)
+    Ctt, Crr, Crt = cov[3:, 3:], cov[:3, :3], cov[:3, 3:]
+    vx = np.zeros((len(v), 3, 3))
+    vx[:, 0, 1], vx[:, 0, 2], vx[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    vx[:, 1, 0], vx[:, 2, 0], vx[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    rot = np.einsum("nij,jk,nik->n", vx, Crr, vx)
+    cross = np.einsum("nij,jk->nik", vx, Crt)
+    total = np.trace(Ctt) + rot - 2.0 * np.trace(cross, axis1=1, axis2=2)
+    return float(np.sqrt(max(np.mean(total), 0.0)))
+
+
 def verify(T_cam_bone: np.ndarray, scene, model: BoneModel, depth_m: np.ndarray,
-           k: CameraIntrinsics, plane_cam: np.ndarray | None,
-           cfg: RegistrationConfig) -> Verification:
-    """Test a pose against the scene cloud (Open3D cloud in C), the depth image and the table."""
-    reg = o3d().pipelines.registration
-    ev = reg.evaluate_registration(scene, model_cloud(model), cfg.inlier_distance_m,
-                                   inv_T(T_cam_bone))
-    n_scene = len(scene.points)
-    fitness, rmse = float(ev.fitness), float(ev.inlier_rmse)
-    n_corr = int(round(fitness * n_scene))
+           k: CameraIntrinsics, plane_cam: np.ndarray | None, cfg: RegistrationConfig,
+           inlier_distance_m: float | None = None) -> Verification:
+    """Test a pose against the scene cloud (Open3D cloud in C), the depth image and the table
+    plane (``n·p + d = 0`` in C, normal up; None: no table test)."""
+    if inlier_distance_m is None:
+        z_median = -float(np.median(np.asarray(scene.points)[:, 2]))
+        inlier_distance_m = cfg.inlier_distance_at(z_median)
+    d, idx, pb = scene_distances(T_cam_bone, scene, model, return_index=True)
+    inl = d < inlier_distance_m
+    n_corr = int(inl.sum())
+    near = int((d < cfg.local_distance_factor * inlier_distance_m).sum())
+    fitness = n_corr / max(1, len(d))
+    local = n_corr / max(1, near)
+    rmse = float(np.sqrt(np.mean(d[inl] ** 2))) if n_corr else 0.0
+    sigma_tre = tre_sigma(pb[inl], model.normals[idx[inl]],
+                          float(_depth_sigma_m(-np.median(np.asarray(
+                              scene.points if hasattr(scene, "points") else scene)[:, 2]))),
+                          model) if n_corr else math.inf
     violation, support = depth_agreement(T_cam_bone, model, depth_m, k, cfg)
-    sunk = below_table(T_cam_bone, model, plane_cam, cfg.free_space_margin_m)
+    sunk = below_table(T_cam_bone, model, plane_cam, cfg)
+    max_rmse = cfg.max_rmse_fraction * inlier_distance_m
     if n_corr < cfg.min_correspondences:
         reason = (f"only {n_corr} scene points lie on the model (need "
                   f"{cfg.min_correspondences})")
-    elif fitness < cfg.min_fitness:
-        reason = f"fitness {fitness:.3f} < {cfg.min_fitness}"
-    elif rmse > cfg.max_inlier_rmse_m:
-        reason = f"inlier RMSE {rmse * 1e3:.2f} mm > {cfg.max_inlier_rmse_m * 1e3:.2f} mm"
+    elif local < cfg.min_fitness:
+        reason = (f"only {local:.1%} of the scene points near the model lie on it (need "
+                  f"{cfg.min_fitness:.0%})")
+    elif rmse > max_rmse:
+        reason = f"inlier RMSE {rmse * 1e3:.2f} mm > {max_rmse * 1e3:.2f} mm"
     elif violation > cfg.max_free_space_violation:
-        reason = (f"{violation:.0%} of the model stands in front of the observed surface "
-                  f"(allowed {cfg.max_free_space_violation:.0%})")
+        reason = (f"{violation:.1%} of the model stands in front of the observed surface "
+                  f"(allowed {cfg.max_free_space_violation:.1%})")
     elif sunk > cfg.max_free_space_violation:
-        reason = f"{sunk:.0%} of the model lies inside the table"
+        reason = f"{sunk:.1%} of the model lies inside the table"
+    elif sigma_tre > cfg.max_tre_sigma_m:
+        reason = (f"the points seen pin the bone down to {sigma_tre * 1e3:.2f} mm only "
+                  f"(allowed {cfg.max_tre_sigma_m * 1e3:.2f} mm)")
+    elif support < cfg.min_support:
+        reason = (f"only {support:.0%} of the model's visible surface was seen (need "
+                  f"{cfg.min_support:.0%})")
     else:
         reason = ""
-    return Verification(fitness, rmse, n_corr, violation, support, sunk, reason)
+    return Verification(fitness, local, rmse, n_corr, violation, support, sunk, sigma_tre,
+                        reason)
 
 
 def depth_agreement(T_cam_bone: np.ndarray, model: BoneModel, depth_m: np.ndarray,
                     k: CameraIntrinsics, cfg: RegistrationConfig) -> tuple[float, float]:
     """Compare the camera-facing model samples at ``T_cam_bone`` with the depth image.
 
-    Of the samples that project into the image onto valid depth, returns (fraction more than
-    the margin in front of the observed depth — free-space violations; fraction within the
-    margin of it — supported). The margin is ``free_space_margin_m`` or 4 σ of the sensor's
-    depth noise there, whichever is larger.
+    Samples seen at less than ``max_incidence_deg`` (so not on the silhouette, where a pixel
+    may show the bone or what lies behind it) that project into the image onto valid depth are
+    compared with the depth of their pixel's 3×3 neighbourhood. Returns (fraction more than the
+    margin in front of the *nearest* neighbour's depth — free-space violations: the camera saw
+    past where the model would be; fraction within the margin of the pixel's own depth —
+    supported). The margin is ``free_space_margin_m`` or 4 σ of the sensor's depth noise there,
+    whichever is larger. Measured on noise-free renders, a correct pose gave 3.6-8 % violations
+    when only the pixel itself was compared and without the incidence limit, 0.0 % with both.
     """
-    pts, nrm = _visible_samples(model, cfg.voxel_m)
+    down = model_down(model, _check_sample_size(cfg.voxel_m))
+    pts, nrm = np.asarray(down.points), np.asarray(down.normals)
     R, t = T_cam_bone[:3, :3], T_cam_bone[:3, 3]
     pc = pts @ R.T + t
     nc = nrm @ R.T
-    facing = np.einsum("ij,ij->i", nc, -pc) > 0
+    ray = -pc / np.linalg.norm(pc, axis=1, keepdims=True)
+    facing = np.einsum("ij,ij->i", nc, ray) > math.cos(math.radians(cfg.max_incidence_deg))
     uv, z = project_points(pc[facing], k)
     ok = (z > 0) & np.all(np.isfinite(uv), axis=1)
     uv, z = uv[ok], z[ok]
     ui, vi = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
-    inside = (ui >= 0) & (ui < k.width) & (vi >= 0) & (vi < k.height)
-    d = np.asarray(depth_m)[vi[inside], ui[inside]]
-    z = z[inside]
+    inside = (ui >= 1) & (ui < k.width - 1) & (vi >= 1) & (vi < k.height - 1)
+    ui, vi, z = ui[inside], vi[inside], z[inside]
+    depth = np.asarray(depth_m)
+    d = depth[vi, ui]
     valid = d > 0
     if not np.any(valid):
         return 1.0, 0.0
-    d, z = d[valid], z[valid]
+    ui, vi, z, d = ui[valid], vi[valid], z[valid], d[valid]
+    near = np.full(len(z), np.inf)
+    for dv in (-1, 0, 1):
+        for du in (-1, 0, 1):
+            n = depth[vi + dv, ui + du]
+            near = np.minimum(near, np.where(n > 0, n, np.inf))
     margin = np.maximum(cfg.free_space_margin_m, 4.0 * _depth_sigma_m(d))
-    return float(np.mean(z < d - margin)), float(np.mean(np.abs(z - d) <= margin))
+    return float(np.mean(z < near - margin)), float(np.mean(np.abs(z - d) <= margin))
 
 
 def below_table(T_cam_bone: np.ndarray, model: BoneModel, plane_cam: np.ndarray | None,
-                margin_m: float) -> float:
-    """Fraction of the model samples more than ``margin_m`` below the table plane (in C)."""
+                cfg: RegistrationConfig) -> float:
+    """Fraction of the model samples more than ``free_space_margin_m`` below the table plane."""
     if plane_cam is None:
         return 0.0
-    pts, _ = _visible_samples(model, 0.005)
+    pts = np.asarray(model_down(model, _check_sample_size(cfg.voxel_m)).points)
     pc = pts @ T_cam_bone[:3, :3].T + T_cam_bone[:3, 3]
-    return float(np.mean(pc @ plane_cam[:3] + plane_cam[3] < -margin_m))
+    return float(np.mean(pc @ plane_cam[:3] + plane_cam[3] < -cfg.free_space_margin_m))
 
 
 # --------------------------------------------------------------------------------------------
 # The pipeline
 
-
-def _rejected(reason: str, times: dict, n_points: int, hyp: int = 0,
-              ver: Verification | None = None) -> RegistrationResult:
-    v = ver or Verification(0.0, 0.0, 0, 0.0, 0.0, 0.0, reason)
-    return RegistrationResult("rejected", reason, v.fitness, v.inlier_rmse_m, v.correspondences,
-                              v.free_space_violation, hyp, n_points, times)
+_NO_VERIFICATION = Verification(0.0, 0.0, 0.0, 0, 0.0, 0.0, 0.0, math.inf, "no hypothesis")
 
 
 def register(depth_m: np.ndarray, intrinsics: CameraIntrinsics, model: BoneModel,
              roi: RegionOfInterest, T_world_cam_est: np.ndarray, table: TablePrior | None,
              cfg: RegistrationConfig | None = None,
              trace: list | None = None) -> RegistrationResult:
-    """Register ``model`` to one depth image; returns an accepted or rejected result.
+    """Register ``model`` to one depth image; returns an accepted or a rejected result.
 
+    ``T_world_cam_est`` is the robot's estimate of the camera pose (forward kinematics × the
+    hand-eye estimate); it places ``roi`` and ``table`` (both in the world frame) in the image.
     A region that holds no depth or too few points gives a *rejected* result whose reason is
     the :class:`~perception.scene_prep.SceneError` message (callers that must treat that as bad
-    input call :func:`~perception.scene_prep.prepare_scene` themselves first).
+    input call :func:`~perception.scene_prep.prepare_scene` first). ``trace``, if given, receives
+    ``(Verification, T_cam_bone)`` of every refined hypothesis (diagnostics only).
     """
     cfg = cfg or RegistrationConfig()
     times = {"crop": 0.0, "features": 0.0, "coarse": 0.0, "fine": 0.0, "verify": 0.0}
@@ -365,14 +524,14 @@ def register(depth_m: np.ndarray, intrinsics: CameraIntrinsics, model: BoneModel
         prepared = prepare_scene(depth_m, intrinsics, roi, T_world_cam_est, table,
                                  cfg.min_correspondences, cfg.seed)
     except SceneError as err:
-        times["crop"] = time.perf_counter() - t0
-        times["total"] = times["crop"]
-        return _rejected(str(err), times, 0)
+        times["crop"] = times["total"] = time.perf_counter() - t0
+        return RegistrationResult("rejected", str(err), _NO_VERIFICATION, 0, 0, times)
     t1 = time.perf_counter()
     times["crop"] = t1 - t0
     pts = prepared.points_cam
-    scene_down, scene_fpfh = _scene_features(pts, cfg.voxel_m)
-    scene_full = _cloud(pts)
+    scene_down, scene_fpfh = _scene_features(pts, cfg)
+    scene_full = as_cloud(pts)
+    inlier_m = cfg.inlier_distance_at(-float(np.median(pts[:, 2])))
     t2 = time.perf_counter()
     times["features"] = t2 - t1
     best: tuple[Verification, np.ndarray] | None = None
@@ -383,11 +542,11 @@ def register(depth_m: np.ndarray, intrinsics: CameraIntrinsics, model: BoneModel
         tb = time.perf_counter()
         T_bc = refine(scene_down, model, T_bc, 3.0 * cfg.voxel_m, cfg.icp,
                       cfg.icp_max_iterations)
-        T_bc = refine(scene_full, model, T_bc, cfg.inlier_distance_m, cfg.icp,
-                      cfg.icp_max_iterations)
+        T_bc = refine(scene_full, model, T_bc, inlier_m, cfg.icp, cfg.icp_max_iterations)
         tc = time.perf_counter()
         T_cb = inv_T(T_bc)
-        ver = verify(T_cb, scene_full, model, depth_m, intrinsics, prepared.table_plane_cam, cfg)
+        ver = verify(T_cb, scene_full, model, depth_m, intrinsics, prepared.table_plane_cam,
+                     cfg, inlier_m)
         td = time.perf_counter()
         times["coarse"] += tb - ta
         times["fine"] += tc - tb
@@ -402,11 +561,9 @@ def register(depth_m: np.ndarray, intrinsics: CameraIntrinsics, model: BoneModel
     assert best is not None
     ver, T_cb = best
     if not ver.passed:
-        return _rejected(ver.reason, times, len(pts), hyp, ver)
-    return RegistrationResult("accepted", "", ver.fitness, ver.inlier_rmse_m,
-                              ver.correspondences, ver.free_space_violation, hyp, len(pts),
-                              times, T_cb)
+        return RegistrationResult("rejected", ver.reason, ver, hyp, len(pts), times, pts)
+    return RegistrationResult("accepted", "", ver, hyp, len(pts), times, pts, T_cb)
 
 
 def _score(v: Verification) -> tuple:
-    return (v.passed, v.fitness - v.free_space_violation, -v.inlier_rmse_m)
+    return (v.passed, v.local_fitness - v.free_space_violation, -v.inlier_rmse_m)

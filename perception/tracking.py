@@ -1,0 +1,263 @@
+"""Frame-to-frame tracking of the registered bone at the camera's rate (issue 3).
+
+Each frame:
+
+1. **predict** — constant velocity in the world frame: the bone's last motion between frames is
+   applied once more, T_W_bone⁺ = (T_W_bone[k] T_W_bone[k−1]⁻¹) T_W_bone[k]. The world frame is
+   the robot's estimate (forward kinematics × hand-eye), so a moving camera does not look like a
+   moving bone.
+2. **crop** — only the image rectangle that the predicted model box (grown by
+   ``crop_margin_m``) projects to is back-projected, then the points inside that box and above
+   the table plane are kept (DESIGN.md §8: never process the whole cloud every frame).
+3. **refine** — one point-to-plane ICP (Open3D) from the prediction, on the crop voxel-downsampled
+   to ``voxel_m``, against the model downsampled to ``model_voxel_m`` (exact mesh normals).
+4. **check** — the same tests as registration (local fitness, inlier RMSE, free space against
+   the depth image, enough correspondences, the predicted TRE; not the visible-surface support,
+   which occlusion lowers by design) plus the jump between the prediction and the result. A
+   failure makes the state ``lost``: no pose is reported, and from the next frame on a global
+   registration (perception.registration.register) is tried every ``reacquire_every`` frames
+   until one is accepted.
+
+Latency is measured per frame (``TrackResult.latency_s``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from perception.model import BoneModel
+from perception.registration import (
+    RegistrationConfig,
+    RejectedPoseError,
+    Verification,
+    as_cloud,
+    model_down,
+    refine,
+    register,
+    verify,
+)
+from perception.scene_prep import (
+    CameraIntrinsics,
+    RegionOfInterest,
+    TablePrior,
+    backproject_rect,
+    image_rect,
+)
+from perception.transforms import R_to_rotvec, inv_T, pose_error, rotvec_to_R
+
+__all__ = ["TrackResult", "Tracker", "TrackingConfig"]
+
+TRACKING = "tracking"
+LOST = "lost"
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """Parameters of :class:`Tracker` [m, deg, counts]. Defaults chosen by measurement
+    (benchmarks/registration.py, docs/registration.md).
+
+    - ``max_distance_m`` 12 mm covers the prediction error of the issue's worst case (5 mm and
+      2° between frames, reversing direction: 10 mm plus 2° at the bone's 60 mm radius) and
+      stays below the ~20 mm single-ICP capture range the issue reports.
+    - jumps above 25 mm / 10° between prediction and result are refused: beyond what ICP follows
+      from one frame to the next (that capture range), so they mean ICP slid into a wrong
+      minimum.
+    - ``voxel_m`` / ``model_voxel_m`` 3 mm: ~1,000 femur points at 640×480, ICP in ~1.2 ms;
+      a bigger view (the knee: ~1,700) is downsampled further to ``max_points``, because the
+      knee at 3 mm took 8-12 ms per frame against the femur's 5 ms.
+    - ``max_tre_sigma_m`` 0.9 mm (predicted TRE, :func:`perception.registration.tre_sigma`):
+      measured on the femur, 0.39 / 0.51 / 0.94 mm with 0 / 30 / 60 % hidden at 640×480 and
+      0.76 / 1.08 / 2.03 mm at 320×240. With 1.2 mm one frame in 150 at 60 % hidden was
+      reported valid at 3.4 mm TRE (slow drift along the direction the visible part leaves
+      free); at 0.9 mm 60 % hidden mostly reports loss, as the issue allows.
+    - ``velocity_gain`` 1: the constant-velocity prediction (0.5 and 0 gave the same TRE on the
+      issue's 5 mm / 2° motions).
+    """
+
+    icp: str = "plane"
+    velocity_gain: float = 1.0
+    max_iterations: int = 20
+    max_distance_m: float = 0.012
+    crop_margin_m: float = 0.015
+    voxel_m: float = 0.003
+    model_voxel_m: float = 0.003
+    max_jump_m: float = 0.025
+    max_jump_deg: float = 10.0
+    min_correspondences: int = 60
+    max_tre_sigma_m: float = 0.0009
+    max_points: int = 1200
+    reacquire_every: int = 1
+    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("max_distance_m", "crop_margin_m", "voxel_m", "model_voxel_m",
+                     "max_jump_m", "max_jump_deg", "max_tre_sigma_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"tracking {name} {v} must be a positive number")
+        for name in ("max_iterations", "min_correspondences", "reacquire_every", "max_points"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"tracking {name} must be >= 1, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True, eq=False)
+class TrackResult:
+    """One frame's tracking outcome; ``T_cam_bone`` exists only while tracking."""
+
+    state: str  # "tracking" or "lost"
+    reason: str  # why the pose was lost or not re-acquired ("" while tracking)
+    latency_s: float  # wall time of this update [s]
+    reacquired: bool  # the pose came from a global registration this frame
+    verification: Verification | None
+    n_points: int  # cropped scene points used
+    _T_cam_bone: np.ndarray | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if (self.state == TRACKING) != (self._T_cam_bone is not None):
+            raise ValueError("a tracking result needs a pose and a lost one must have none")
+        if self._T_cam_bone is not None:
+            T = np.array(self._T_cam_bone, dtype=float)
+            T.setflags(write=False)
+            object.__setattr__(self, "_T_cam_bone", T)
+
+    @property
+    def tracking(self) -> bool:
+        return self.state == TRACKING
+
+    @property
+    def pose(self) -> np.ndarray | None:
+        return self._T_cam_bone
+
+    @property
+    def T_cam_bone(self) -> np.ndarray:
+        """The tracked pose (4×4, read-only); raises :class:`RejectedPoseError` when lost."""
+        if self._T_cam_bone is None:
+            raise RejectedPoseError(f"tracking is lost ({self.reason}); there is no pose")
+        return self._T_cam_bone
+
+
+class Tracker:
+    """Tracks one bone model through depth frames (see module doc).
+
+    ``roi`` and ``table`` are in the world frame; every ``update`` takes the robot's current
+    camera estimate ``T_world_cam_est``. Start it with :meth:`start` from an accepted
+    registration, or just call :meth:`update`: while not tracking it registers globally.
+    """
+
+    def __init__(self, model: BoneModel, roi: RegionOfInterest, table: TablePrior | None,
+                 cfg: TrackingConfig | None = None) -> None:
+        self.model = model
+        self.roi = roi
+        self.table = table
+        self.cfg = cfg or TrackingConfig()
+        self._T_wb: np.ndarray | None = None  # last tracked pose, world
+        self._T_wb_prev: np.ndarray | None = None
+        self._lost_frames = 0
+        self._target = model_down(model, self.cfg.model_voxel_m)
+        self._corners = model.box_corners_m(self.cfg.crop_margin_m)
+        self._lo = model.vertices_m.min(axis=0) - self.cfg.crop_margin_m
+        self._hi = model.vertices_m.max(axis=0) + self.cfg.crop_margin_m
+        self._ver_cfg = _replace(self.cfg.registration, min_support=0.0,
+                                 min_correspondences=self.cfg.min_correspondences,
+                                 max_tre_sigma_m=self.cfg.max_tre_sigma_m)
+
+    @property
+    def state(self) -> str:
+        return TRACKING if self._T_wb is not None else LOST
+
+    def start(self, T_cam_bone: np.ndarray, T_world_cam_est: np.ndarray) -> None:
+        """Begin tracking from a known pose (e.g. an accepted registration), at rest."""
+        self._T_wb = np.asarray(T_world_cam_est, float) @ np.asarray(T_cam_bone, float)
+        self._T_wb_prev = None
+        self._lost_frames = 0
+
+    def lose(self) -> None:
+        self._T_wb_prev = None
+        self._T_wb = None
+        self._lost_frames = 0
+
+    def predicted_world(self) -> np.ndarray | None:
+        """The constant-velocity prediction of T_world_bone for the next frame."""
+        if self._T_wb is None:
+            return None
+        if self._T_wb_prev is None or self.cfg.velocity_gain == 0.0:
+            return self._T_wb
+        D = self._T_wb @ inv_T(self._T_wb_prev)
+        g = self.cfg.velocity_gain
+        step = np.eye(4)
+        step[:3, :3] = rotvec_to_R(g * R_to_rotvec(D[:3, :3]))
+        # the motion D moves a point p to R p + t; scaling the twist moves the bone's centre
+        c = self._T_wb[:3, :3] @ self.model.centre_m + self._T_wb[:3, 3]
+        step[:3, 3] = c + g * (D[:3, :3] @ c + D[:3, 3] - c) - step[:3, :3] @ c
+        return step @ self._T_wb
+
+    def update(self, depth_m: np.ndarray, k: CameraIntrinsics,
+               T_world_cam_est: np.ndarray) -> TrackResult:
+        t0 = time.perf_counter()
+        T_wc = np.asarray(T_world_cam_est, float)
+        if self._T_wb is None:
+            return self._reacquire(depth_m, k, T_wc, t0)
+        T_wb_pred = self.predicted_world()
+        T_cb_pred = inv_T(T_wc) @ T_wb_pred
+        pts = self._crop(depth_m, k, T_cb_pred, T_wc)
+        if len(pts) < self.cfg.min_correspondences:
+            return self._fail(f"only {len(pts)} points where the bone should be", t0, len(pts))
+        cloud = as_cloud(pts).voxel_down_sample(self.cfg.voxel_m)
+        if len(cloud.points) > self.cfg.max_points:  # a big bone: coarser, same time budget
+            scale = math.sqrt(len(cloud.points) / self.cfg.max_points)
+            cloud = as_cloud(pts).voxel_down_sample(self.cfg.voxel_m * scale)
+        T_bc = refine(cloud, self._target, inv_T(T_cb_pred), self.cfg.max_distance_m,
+                      self.cfg.icp, self.cfg.max_iterations)
+        T_cb = inv_T(T_bc)
+        jump_m, jump_deg = pose_error(T_cb, T_cb_pred)
+        ver = verify(T_cb, cloud, self.model, depth_m, k, None, self._ver_cfg)
+        if not ver.passed:
+            return self._fail(ver.reason, t0, len(pts), ver)
+        if jump_m > self.cfg.max_jump_m or jump_deg > self.cfg.max_jump_deg:
+            return self._fail(f"jumped {jump_m * 1e3:.1f} mm / {jump_deg:.1f} deg from the "
+                              "prediction", t0, len(pts), ver)
+        self._T_wb_prev, self._T_wb = self._T_wb, T_wc @ T_cb
+        return TrackResult(TRACKING, "", time.perf_counter() - t0, False, ver, len(pts), T_cb)
+
+    # ----------------------------------------------------------------------------------------
+
+    def _crop(self, depth_m, k, T_cb_pred: np.ndarray, T_wc: np.ndarray) -> np.ndarray:
+        corners = self._corners @ T_cb_pred[:3, :3].T + T_cb_pred[:3, 3]
+        pts = backproject_rect(np.asarray(depth_m), k, image_rect(corners, k))
+        T_bc = inv_T(T_cb_pred)
+        pb = pts @ T_bc[:3, :3].T + T_bc[:3, 3]
+        keep = np.all((pb >= self._lo) & (pb <= self._hi), axis=1)
+        if self.table is not None:
+            n = np.asarray(self.table.normal_world)
+            pw = pts @ T_wc[:3, :3].T + T_wc[:3, 3]
+            keep &= pw @ n - self.table.height_m > self.table.clearance_m
+        return pts[keep]
+
+    def _fail(self, reason: str, t0: float, n: int, ver: Verification | None = None):
+        self.lose()
+        return TrackResult(LOST, reason, time.perf_counter() - t0, False, ver, n)
+
+    def _reacquire(self, depth_m, k, T_wc: np.ndarray, t0: float) -> TrackResult:
+        self._lost_frames += 1
+        if (self._lost_frames - 1) % self.cfg.reacquire_every:
+            return TrackResult(LOST, "waiting to re-register", time.perf_counter() - t0, False,
+                               None, 0)
+        res = register(depth_m, k, self.model, self.roi, T_wc, self.table,
+                       self.cfg.registration)
+        if not res.accepted:
+            return TrackResult(LOST, f"re-registration rejected: {res.reason}",
+                               time.perf_counter() - t0, False, res.verification,
+                               res.n_scene_points)
+        self.start(res.T_cam_bone, T_wc)
+        return TrackResult(TRACKING, "", time.perf_counter() - t0, True, res.verification,
+                           res.n_scene_points, res.T_cam_bone)
+
+
+def _replace(cfg: RegistrationConfig, **changes) -> RegistrationConfig:
+    from dataclasses import replace
+
+    return replace(cfg, **changes)

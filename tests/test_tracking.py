@@ -1,0 +1,144 @@
+"""Tracking: follows a moving bone, reports loss (and no pose) when it is hidden, re-acquires.
+
+As in test_registration.py the camera estimate is the true camera pose (tracking alone).
+"""
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from perception.model import load_bone_model
+from perception.registration import RejectedPoseError
+from perception.scene_prep import RegionOfInterest, TablePrior
+from perception.tracking import Tracker, TrackingConfig, TrackResult
+from perception.transforms import inv_T
+from scenarios.calibrate import table_height_m
+from scenarios.register import Placer, tre_m
+from sim.scene import PHANTOM_PARTS, BoneConfig, SceneConfig, build_scene
+from sim.simulation import SimConfig, Simulation
+from sim.truth import GroundTruth
+
+
+class Lab:
+    def __init__(self, res=(640, 480)):
+        self.scene = build_scene(SceneConfig(bone=BoneConfig(parts=("femur",)),
+                                             offscreen_size=res, with_lwr4=False,
+                                             obstacle_sphere_radius_m=0.04))
+        self.sim = Simulation(self.scene, SimConfig(resolution=res, seed=4))
+        self.truth = GroundTruth(self.sim)
+        self.model = load_bone_model([PHANTOM_PARTS["femur"]])
+        self.table = TablePrior(height_m=table_height_m(self.scene))
+        self.placer = Placer(self.scene, self.truth, self.table.height_m)
+        m = self.sim.model
+        self.obs = int(m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY,
+                                                        "obstacle")])
+        self.move_occluder([0.0, 0.0, -5.0])
+        c = self.truth.target_world_m
+        h = self.model.radius_m + 0.05
+        self.roi = RegionOfInterest((float(c[0]) + 0.02, float(c[1]) - 0.02, float(c[2])),
+                                    (h, h, h))
+
+    def move_occluder(self, pos) -> None:
+        self.sim.data.mocap_pos[self.obs] = pos
+        mujoco.mj_kinematics(self.sim.model, self.sim.data)
+
+    def update(self, trk: Tracker) -> TrackResult:
+        f = self.sim.camera.render(self.sim.data)
+        return trk.update(f.depth_m, f.intrinsics, self.truth.T_world_cam)
+
+    def tre(self, res: TrackResult) -> float:
+        T_true = inv_T(self.truth.T_world_cam) @ self.truth.T_world_bone
+        return tre_m(self.model.vertices_m, res.T_cam_bone, T_true)
+
+
+@pytest.fixture(scope="module")
+def lab():
+    lab_ = Lab()
+    yield lab_
+    lab_.sim.close()
+
+
+def test_follows_a_bone_moving_5mm_and_2deg_per_frame(lab):
+    trk = Tracker(lab.model, lab.roi, lab.table)
+    lab.placer.place(0, 0, 0, 0, 0)
+    first = lab.update(trk)
+    assert first.tracking and first.reacquired  # the first frame registers globally
+    tre = []
+    for i in range(1, 25):
+        a = i * 0.005 / 0.04  # 5 mm per frame along a 40 mm circle, yaw at 2 deg per frame
+        lab.placer.place(0.04 * math.cos(a) - 0.04, 0.04 * math.sin(a), 2.0 * i, 0, 0)
+        r = lab.update(trk)
+        assert r.tracking and not r.reacquired, (i, r.reason)
+        assert r.latency_s > 0 and r.n_points > 500
+        tre.append(lab.tre(r))
+    # measured in benchmarks/registration.py: TRE median 0.27-0.30 mm, max 0.51-0.62 mm
+    assert max(tre) < 1e-3
+    assert np.median(tre) < 5e-4
+
+
+def test_reports_loss_when_hidden_and_reacquires(lab):
+    trk = Tracker(lab.model, lab.roi, lab.table)
+    lab.placer.place(0.01, 0.0, 30, 0, 0)
+    assert lab.update(trk).tracking
+    lab.placer.remove()
+    for _ in range(3):  # hidden: lost, and the automatic re-registration is rejected
+        r = lab.update(trk)
+        assert r.state == "lost" and r.pose is None and not r.tracking
+        assert trk.state == "lost"
+        with pytest.raises(RejectedPoseError, match=r"^tracking is lost \("):
+            _ = r.T_cam_bone
+    assert r.reason.startswith("re-registration rejected: only ")
+    lab.placer.place(0.01, 0.0, 30, 0, 0)  # back in view
+    r = lab.update(trk)
+    assert r.tracking and r.reacquired and lab.tre(r) < 1e-3
+
+
+def test_a_jump_beyond_the_capture_range_is_refused(lab):
+    trk = Tracker(lab.model, lab.roi, lab.table)
+    lab.placer.place(0, 0, 0, 0, 0)
+    assert lab.update(trk).tracking
+    lab.placer.place(0, 0, 35, 0, 0)  # 35 deg in one frame
+    r = lab.update(trk)
+    assert not r.tracking and r.pose is None
+    r = lab.update(trk)  # next frame: global re-registration finds it again
+    assert r.tracking and r.reacquired and lab.tre(r) < 1e-3
+
+
+def test_keeps_tracking_with_30_percent_occluded(lab):
+    trk = Tracker(lab.model, lab.roi, lab.table)
+    lab.placer.place(0, 0, 10, 0, 0)
+    assert lab.update(trk).tracking
+    # the sphere 0.25 m in front of the bone, moved sideways until ~30 % of the bone is hidden
+    ids = lab.truth.bone_geom_ids()
+    full = np.isin(lab.truth.segmentation(), ids).sum()
+    T_wc = lab.truth.T_world_cam
+    c = lab.truth.target_world_m
+    ray = (T_wc[:3, 3] - c) / np.linalg.norm(T_wc[:3, 3] - c)
+    lo, hi = 0.0, 0.15
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        lab.move_occluder(c + 0.25 * ray + mid * T_wc[:3, 0])
+        hidden = 1 - np.isin(lab.truth.segmentation(), ids).sum() / full
+        lo, hi = (mid, hi) if hidden > 0.3 else (lo, mid)
+    assert hidden == pytest.approx(0.3, abs=0.03)
+    try:
+        for i in range(1, 10):
+            lab.placer.place(0.002 * i, 0, 10 + 0.5 * i, 0, 0)
+            r = lab.update(trk)
+            assert r.tracking, r.reason
+            assert lab.tre(r) < 2e-3  # issue 3 target at 30 % occlusion
+    finally:
+        lab.move_occluder([0.0, 0.0, -5.0])
+
+
+def test_result_invariants_and_config_validation():
+    with pytest.raises(ValueError, match="a lost one must have none"):
+        TrackResult("lost", "x", 0.0, False, None, 0, np.eye(4))
+    with pytest.raises(ValueError, match="a tracking result needs a pose"):
+        TrackResult("tracking", "", 0.0, False, None, 0)
+    with pytest.raises(ValueError, match=r"^tracking max_jump_m -1 must be a positive number$"):
+        TrackingConfig(max_jump_m=-1)
+    with pytest.raises(ValueError, match=r"^tracking reacquire_every must be >= 1, got 0$"):
+        TrackingConfig(reacquire_every=0)
