@@ -307,19 +307,10 @@ def _poses(text: str) -> int:
     return n
 
 
-def _frames(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"--frames-per-pose {n}: must be >= 1")
-    return n
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--poses", type=_poses, default=12, help="calibration poses (default 12)")
-    p.add_argument("--frames-per-pose", type=_frames, default=1,
+    p.add_argument("--frames-per-pose", type=common.int_at_least(1, "--frames-per-pose"),
+                   default=1,
                    help="depth frames registered and averaged per pose (default 1)")
     p.add_argument("--method", choices=["park_martin", "tsai_lenz"], default="park_martin")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT,

@@ -50,6 +50,20 @@ def nonneg_float(unit: str):
     return parse
 
 
+def int_at_least(minimum: int, flag: str):
+    """argparse type: an integer >= ``minimum``, errors naming ``flag``."""
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
+        if n < minimum:
+            raise argparse.ArgumentTypeError(f"{flag} {n}: must be >= {minimum}")
+        return n
+
+    return parse
+
+
 def resolution(text: str) -> tuple[int, int]:
     try:
         return parse_resolution(text)

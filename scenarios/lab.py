@@ -74,7 +74,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--handeye", type=Path, default=DEFAULT_HANDEYE,
                    help=f"stored hand-eye calibration; calibrated and saved there if missing "
                         f"(default {DEFAULT_HANDEYE})")
-    p.add_argument("--calibration-poses", type=int, default=8,
+    p.add_argument("--calibration-poses", type=common.int_at_least(3, "--calibration-poses"),
+                   default=8,
                    help="poses of a start-up calibration (default 8)")
     p.add_argument("--figure", type=Path, default=None,
                    help="PNG like the paper's Figure 5 (default: beside the recording)")
@@ -167,8 +168,6 @@ def handeye_estimate(args, rec_target: dict) -> tuple[np.ndarray, dict]:
     if path.exists():
         result = load_handeye(path)
         return result.T_E_C, {"handeye_source": str(path)}
-    if args.calibration_poses < 3:
-        raise common.UsageError(f"--calibration-poses {args.calibration_poses} must be >= 3")
     ns = argparse.Namespace(**vars(args))
     ns.parts = "femur,tibia"
     scene, sim, truth, model = build_lab(ns)

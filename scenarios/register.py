@@ -46,19 +46,6 @@ STAGES = ("crop", "features", "coarse", "fine", "verify", "total")
 PLOTS = ["tre_mm", "rotation_deg", "accepted", "total_ms"]
 
 
-def _count(minimum: int, flag: str):
-    def parse(text: str) -> int:
-        try:
-            n = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
-        if n < minimum:
-            raise argparse.ArgumentTypeError(f"{flag} {n}: must be >= {minimum}")
-        return n
-
-    return parse
-
-
 def _yaw_range(text: str) -> float:
     try:
         v = float(text)
@@ -70,9 +57,9 @@ def _yaw_range(text: str) -> float:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--trials", type=_count(1, "--trials"), default=100,
+    p.add_argument("--trials", type=common.int_at_least(1, "--trials"), default=100,
                    help="bone trials (default 100)")
-    p.add_argument("--decoys", type=_count(0, "--decoys"), default=None,
+    p.add_argument("--decoys", type=common.int_at_least(0, "--decoys"), default=None,
                    help="extra decoy trials: sphere, box, removed in turn (default trials/5)")
     p.add_argument("--yaw-range-deg", type=_yaw_range, default=180.0,
                    help="yaw uniform in ±this [deg] (default 180: any yaw)")
