@@ -9,6 +9,7 @@ at it from ``view_tilt_deg`` off vertical (tilted toward the iiwa).
 
 from __future__ import annotations
 
+import functools
 import math
 import tempfile
 from dataclasses import dataclass, field
@@ -153,6 +154,39 @@ def _bone_parts(cfg: BoneConfig) -> list[tuple[str, TriMesh]]:
     return [(p, load_mesh(PHANTOM_PARTS[p], "m")) for p in cfg.parts]
 
 
+# Triangles of the bone mesh the scene renders. At 1.0-1.2 m the bone covers ~700 pixels at
+# 320x240 (~2800 at 640x480), so a 26k-triangle femur is mostly sub-pixel, and under Mesa's
+# software rasterizer the knee's 47k triangles were half of every depth render (6.6 -> 3.4 ms at
+# 320x240, measured). Quadric decimation to this budget moves the phantom's surface by 0.03 mm
+# median, 0.1 mm at the 99th percentile, 0.13 mm at most (measured; tests/test_scene.py checks
+# it), far below the sensor's ~2 mm noise at 1.1 m.
+RENDER_TRIANGLES_PER_PART = 6000
+
+
+@functools.lru_cache(maxsize=16)
+def _decimated(vertices: bytes, faces: bytes, n_faces: int, budget: int) -> tuple[np.ndarray,
+                                                                                   np.ndarray]:
+    from sim._open3d import o3d
+
+    open3d = o3d()
+    v = np.frombuffer(vertices, dtype=np.float64).reshape(-1, 3).copy()
+    f = np.frombuffer(faces, dtype=np.int32).reshape(-1, 3).copy()
+    mesh = open3d.geometry.TriangleMesh(open3d.utility.Vector3dVector(v),
+                                        open3d.utility.Vector3iVector(f))
+    out = mesh.simplify_quadric_decimation(budget)
+    return np.asarray(out.vertices), np.asarray(out.triangles, dtype=np.int32)
+
+
+def render_mesh(mesh: TriMesh, budget: int = RENDER_TRIANGLES_PER_PART) -> TriMesh:
+    """The mesh the scene draws and collides: ``mesh`` decimated to ``budget`` triangles if it
+    has more (the perception side keeps the full-resolution model)."""
+    if len(mesh.faces) <= budget:
+        return mesh
+    v, f = _decimated(mesh.vertices_m.tobytes(), np.ascontiguousarray(mesh.faces, np.int32)
+                      .tobytes(), len(mesh.faces), budget)
+    return TriMesh(v, f, f"{mesh.source} (decimated to {len(f)} triangles)")
+
+
 def _quat_z(yaw_deg: float) -> list[float]:
     h = math.radians(yaw_deg) / 2
     return [math.cos(h), 0.0, 0.0, math.sin(h)]
@@ -190,10 +224,12 @@ def compose(cfg: SceneConfig) -> tuple[mjcf.RootElement, TriMesh, np.ndarray, np
     root.visual.map.znear = 0.025
     root.visual.map.zfar = 4.0
     # Spheres/capsules are drawn tessellated: facets sit up to r (1 - cos(pi/slices)) inside the
-    # true surface, 3 mm for a 0.15 m sphere at the default 28 slices. 48/24 gives <= 0.3 mm there
-    # at ~10 ms per 640x480 depth frame; 128/64 cost 38 ms (measured, Mesa llvmpipe, 2 cores).
-    root.visual.quality.numslices = 48
-    root.visual.quality.numstacks = 24
+    # true surface. 32/16 puts them <= 0.34 mm inside the arms' 70 mm capsules and <= 0.2 mm
+    # inside the LWR4+ tool, below the sensor noise; the default 28 gives 3 mm on a 0.15 m
+    # sphere. Measured at 320x240 (llvmpipe, one core): 48/24 cost 2-3 ms more per depth frame,
+    # 128/64 cost 38 ms at 640x480.
+    root.visual.quality.numslices = 32
+    root.visual.quality.numstacks = 16
     # No multisampling: a depth sensor does not blend foreground and background at edges, and
     # resolving 4x MSAA depth cost ~35 ms per 640x480 frame with Mesa's software renderer.
     root.visual.quality.offsamples = 0
@@ -234,7 +270,7 @@ def compose(cfg: SceneConfig) -> tuple[mjcf.RootElement, TriMesh, np.ndarray, np
     bone = wb.add("body", name=BONE_BODY, mocap=True, pos=p_wb.tolist(),
                   quat=_R_to_quat(R_wb).tolist())
     for name, part in _bone_parts(cfg.bone):
-        root.asset.add("mesh", name=f"{name}_mesh", file=_stl_asset(part))
+        root.asset.add("mesh", name=f"{name}_mesh", file=_stl_asset(render_mesh(part)))
         bone.add("geom", name=name, type="mesh", mesh=f"{name}_mesh", material="bone",
                  contype=1, conaffinity=1, group=1)
 

@@ -288,3 +288,21 @@ def test_visible_bone_fraction_drops_when_the_obstacle_covers_the_bone(lab):
     assert truth.visible_bone_fraction() < 0.7
     assert sim.model.geom_group.max() < 5  # groups restored after the bone-only render
     sim.close()
+
+
+def test_render_mesh_decimation_stays_within_0_1_mm_of_the_bone():
+    from sim._open3d import o3d
+    from sim.meshes import load_mesh
+    from sim.scene import PHANTOM_PARTS, RENDER_TRIANGLES_PER_PART, render_mesh
+
+    open3d = o3d()
+    for path in PHANTOM_PARTS.values():
+        full = load_mesh(path, "m")
+        coarse = render_mesh(full)
+        assert len(coarse.faces) <= RENDER_TRIANGLES_PER_PART < len(full.faces)
+        scene = open3d.t.geometry.RaycastingScene()
+        scene.add_triangles(open3d.core.Tensor(coarse.vertices_m.astype(np.float32)),
+                            open3d.core.Tensor(coarse.faces.astype(np.uint32)))
+        d = scene.compute_distance(open3d.core.Tensor(full.vertices_m.astype(np.float32))).numpy()
+        assert np.percentile(d, 99) < 1e-4, (path, np.percentile(d, 99))
+        assert d.max() < 2.5e-4, (path, d.max())
