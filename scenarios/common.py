@@ -85,6 +85,18 @@ def add_recording_args(parser: argparse.ArgumentParser) -> None:
                    help="print the run's summary as one JSON line on stdout (nothing else)")
 
 
+def add_obstacle_args(parser: argparse.ArgumentParser, *, offset: bool = False) -> None:
+    """The LWR4+ crossing: speed, where it crosses the line of sight (and how far off it)."""
+    parser.add_argument("--obstacle-speed", type=positive_float("m/s"), default=0.2,
+                        help="LWR4+ tip speed [m/s] (paper: 0.1-0.4, default 0.2)")
+    parser.add_argument("--crossing-height-m", type=positive_float("m"), default=0.25,
+                        help="where the tip crosses the line of sight, from the bone [m] "
+                             "(default 0.25, 0.85 m from the camera: inside the sensor's range)")
+    if offset:
+        parser.add_argument("--crossing-offset-m", type=nonneg_float("m"), default=0.0,
+                            help="closest distance of the tip's line to the line of sight [m]")
+
+
 def add_sim_args(parser: argparse.ArgumentParser, *, bone: bool = True) -> None:
     g = parser.add_argument_group("simulation")
     g.add_argument("--seed", type=int, default=0, help="seed for every random draw (default 0)")

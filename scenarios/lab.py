@@ -56,12 +56,7 @@ def planners_list(text: str) -> tuple[str, ...]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--obstacle-speed", type=common.positive_float("m/s"), default=0.2,
-                   help="LWR4+ tip speed [m/s] (paper: 0.1-0.4, default 0.2)")
-    p.add_argument("--crossing-height-m", type=common.positive_float("m"), default=0.25,
-                   help="where the tip crosses the line of sight, from the bone [m] (0.25)")
-    p.add_argument("--crossing-offset-m", type=common.nonneg_float("m"), default=0.0,
-                   help="closest distance of the tip's line to the line of sight [m] (0)")
+    common.add_obstacle_args(p, offset=True)
     p.add_argument("--camera-speed-dps", type=common.positive_float("deg/s"), default=15.0,
                    help="camera angular speed about the target [deg/s] (paper: 15)")
     p.add_argument("--planners", type=planners_list, default=("static", "paper"),

@@ -24,10 +24,7 @@ PLOTS = ["obstacle_los_distance_m", "obstacle_line_error_mm", "valid_depth_fract
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=common.positive_float("s"), default=6.0,
                    help="simulated time [s] (default 6)")
-    p.add_argument("--obstacle-speed", type=common.positive_float("m/s"), default=0.2,
-                   help="LWR4+ end-effector speed [m/s] (default 0.2)")
-    p.add_argument("--crossing-height-m", type=common.positive_float("m"), default=0.25,
-                   help="where the obstacle crosses the line of sight, from the bone [m]")
+    common.add_obstacle_args(p)
     p.add_argument("--inject-fault-at-s", type=common.positive_float("s"), default=None,
                    help=argparse.SUPPRESS)  # testing aid: NaN the physics at this time
     common.add_sim_args(p)
