@@ -34,6 +34,8 @@ from sim.truth import GroundTruth  # noqa: E402
 SETUPS = {
     "physics only": dict(render=False, noise=False, do_backproject=False, record=False),
     "+ depth render (clean)": dict(render=True, noise=False, do_backproject=False, record=False),
+    "+ back-projection (noise off)": dict(render=True, noise=False, do_backproject=True,
+                                          record=False),
     "+ Xtion noise + back-projection": dict(render=True, noise=True, do_backproject=True,
                                             record=False),
     "+ recording (.rrd)": dict(render=True, noise=True, do_backproject=True, record=True),
