@@ -154,7 +154,7 @@ def _tre_mm(vertices: np.ndarray, T_a: np.ndarray, T_b: np.ndarray) -> float:
     return float(np.linalg.norm(pa - pb, axis=1).mean() * 1e3)
 
 
-def handeye_estimate(args, rec_target: dict) -> tuple[np.ndarray, dict]:
+def handeye_estimate(args) -> tuple[np.ndarray, dict]:
     """Load the stored hand-eye X, or calibrate now (and store it)."""
     from perception.handeye import load_handeye, save_handeye
     from scenarios.calibrate import build_lab, calibrate_handeye
@@ -480,34 +480,34 @@ def _cone_rays(target: np.ndarray, cam: np.ndarray, half_deg: float, n: int = 12
 
 
 def run(args: argparse.Namespace) -> dict:
-    from scenarios.recording import CameraStream, Recorder, grouped_plots_blueprint
+    from scenarios import recording as R
 
     if args.bone is not None and args.bone_units is None:
         raise common.UsageError(f"--bone {args.bone} needs --bone-units; allowed: m, mm")
     target = common.recording_target(args, NAME)
     t_setup = time.perf_counter()
-    X, handeye_info = handeye_estimate(args, target)
+    X, handeye_info = handeye_estimate(args)
     runs_out = []
     series = {}
     # The 3D world and the depth of one planner's run are recorded (runs share the timeline,
     # so two arms' worth of poses would overwrite each other); every planner's metrics are.
     shown = next((p for p in args.planners if p != "static"), args.planners[0])
-    with Recorder("regassist_lab", **target) as rec:
+    with R.Recorder("regassist_lab", **target) as rec:
         for planner in args.planners:
             run_ = PlannerRun(args, planner, X)
             prefix = f"{planner}/"
             if planner == shown:
                 tw = run_.truth.target_world_m
-                rec.send_blueprint(grouped_plots_blueprint(
+                rec.send_blueprint(R.grouped_plots_blueprint(
                     {m: [f"{p}/{m}" for p in args.planners] for m in PLOTS},
                     eye_position_m=tw + [-1.0, -1.4, 0.9], look_target_m=tw + [-0.3, 0, 0.3]))
                 rec.log_model_static(run_.sim.model)
-                rec.log_mesh(_bone_path(), run_.model.vertices_m, run_.model.faces,
+                rec.log_mesh(R.BONE_REGISTERED, run_.model.vertices_m, run_.model.faces,
                              color=[120, 200, 120, 160])
                 rec.log_text("world/info", f"3D view: planner '{shown}', obstacle "
                              f"{args.obstacle_speed:g} m/s; plots: {', '.join(args.planners)}",
                              static=True)
-            stream = CameraStream(rec, args.record_hz, args.max_points)
+            stream = R.CameraStream(rec, args.record_hz, args.max_points)
             t0 = time.perf_counter()
             n_vis = 0
             try:
@@ -553,8 +553,3 @@ def run(args: argparse.Namespace) -> dict:
         "rrd": str(target["save_path"]) if target["save_path"] else None,
     }
 
-
-def _bone_path() -> str:
-    from scenarios.recording import BONE_REGISTERED
-
-    return BONE_REGISTERED

@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> dict:
         from scenarios.lab import handeye_estimate
 
         ns = build_lab_namespace(lab_common)
-        handeye_estimate(ns, {})
+        handeye_estimate(ns)
     argvs = [["lab", "--obstacle-speed", str(v), *lab_common,
               "--save", str(out / f"lab_{v:g}mps.rrd"), "--figure", str(out / f"lab_{v:g}mps.png")]
              for v in speeds]

@@ -128,17 +128,16 @@ class Scene:
     target_world_m: np.ndarray
 
 
-def load_bone_mesh(cfg: BoneConfig) -> TriMesh:
-    """The target as one mesh in its own (file) frame [m]."""
-    if cfg.path is not None:
-        return load_mesh(Path(cfg.path), cfg.units)
-    meshes = [load_mesh(PHANTOM_PARTS[p], "m") for p in cfg.parts]
+def _merged(parts: list[tuple[str, TriMesh]]) -> TriMesh:
+    if len(parts) == 1:
+        return parts[0][1]
     verts, faces, n = [], [], 0
-    for m in meshes:
+    for _, m in parts:
         verts.append(m.vertices_m)
         faces.append(m.faces + n)
         n += len(m.vertices_m)
-    return TriMesh(np.vstack(verts), np.vstack(faces).astype(np.int32), "+".join(cfg.parts))
+    return TriMesh(np.vstack(verts), np.vstack(faces).astype(np.int32),
+                   "+".join(name for name, _ in parts))
 
 
 def _stl_asset(mesh: TriMesh) -> mjcf.Asset:
@@ -258,7 +257,8 @@ def compose(cfg: SceneConfig) -> tuple[mjcf.RootElement, TriMesh, np.ndarray, np
     table_frame.pos = [cfg.table_x, 0.0, floor_z]
     top_z = floor_z + _table_top_height(table)
 
-    bone_mesh = load_bone_mesh(cfg.bone)
+    parts = _bone_parts(cfg.bone)  # each file read once
+    bone_mesh = _merged(parts)
     lo, hi = bone_mesh.vertices_m.min(axis=0), bone_mesh.vertices_m.max(axis=0)
     centre_local = 0.5 * (lo + hi)
     R_wb = _bone_rotation(cfg.bone_yaw_deg)
@@ -269,7 +269,7 @@ def compose(cfg: SceneConfig) -> tuple[mjcf.RootElement, TriMesh, np.ndarray, np
     p_wb = centre_world - R_wb @ centre_local
     bone = wb.add("body", name=BONE_BODY, mocap=True, pos=p_wb.tolist(),
                   quat=_R_to_quat(R_wb).tolist())
-    for name, part in _bone_parts(cfg.bone):
+    for name, part in parts:
         root.asset.add("mesh", name=f"{name}_mesh", file=_stl_asset(render_mesh(part)))
         bone.add("geom", name=name, type="mesh", mesh=f"{name}_mesh", material="bone",
                  contype=1, conaffinity=1, group=1)
