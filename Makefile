@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/regassist scene --duration 6 --resolution 320x240 --save out/demo.rrd
+	$(BIN)/regassist lab --obstacle-speed 0.2 --resolution 320x240 --save out/demo.rrd
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

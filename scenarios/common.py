@@ -160,10 +160,26 @@ def emit_summary(summary: dict, as_json: bool) -> None:
         sys.stdout.write(json.dumps(summary, default=_jsonable, allow_nan=False) + "\n")
         return
     width = max(len(k) for k in summary)
+    tables = {}
     for k, v in summary.items():
-        if isinstance(v, float):
-            v = f"{v:.4g}"
-        print(f"{k:<{width}}  {v}")
+        if isinstance(v, list) and v and all(isinstance(r, dict) for r in v):
+            tables[k] = v  # e.g. the lab's per-planner runs: printed as a table below
+            continue
+        print(f"{k:<{width}}  {_fmt(v)}")
+    for name, rows in tables.items():
+        print(f"\n{name}:")
+        keys = list(dict.fromkeys(k for r in rows for k in r))
+        cells = [[_fmt(r.get(k)) for r in rows] for k in keys]
+        kw = max(len(k) for k in keys)
+        cw = max(len(c) for row in cells for c in row)
+        for k, row in zip(keys, cells, strict=True):
+            print(f"  {k:<{kw}}  " + "  ".join(f"{c:>{cw}}" for c in row))
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
 
 
 def _jsonable(x):

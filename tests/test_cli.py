@@ -186,3 +186,20 @@ def test_python_m_scenarios_is_the_same_command():
                           text=True, cwd=REPO, timeout=120)
     assert proc.returncode == 0
     assert "scene" in proc.stdout and "export-scene" in proc.stdout
+
+
+def test_readable_summary_prints_per_run_rows_as_a_table(capsys):
+    from scenarios.common import emit_summary
+
+    emit_summary({"scenario": "lab", "rtf": 1.23456,
+                  "runs": [{"planner": "static", "los_m": 0.0123456, "latency_ms": None},
+                           {"planner": "paper", "los_m": 0.25}]}, as_json=False)
+    assert capsys.readouterr().out.splitlines() == [
+        "scenario  lab",
+        "rtf       1.235",
+        "",
+        "runs:",
+        "  planner      static    paper",
+        "  los_m       0.01235     0.25",
+        "  latency_ms     None     None",
+    ]
