@@ -170,6 +170,7 @@ class Verification:
     below_table: float  # fraction of model samples inside the table
     tre_sigma_m: float  # predicted RMS TRE from the points' geometry and the sensor noise [m]
     reason: str  # "" when every test passed, else the first failed test
+    undetermined: bool = False  # failed only for too little evidence, not for contradicting it
 
     @property
     def passed(self) -> bool:
@@ -422,9 +423,11 @@ def verify(T_cam_bone: np.ndarray, scene, model: BoneModel, depth_m: np.ndarray,
     violation, support = depth_agreement(T_cam_bone, model, depth_m, k, cfg)
     sunk = below_table(T_cam_bone, model, plane_cam, cfg)
     max_rmse = cfg.max_rmse_fraction * inlier_distance_m
+    undetermined = False
     if n_corr < cfg.min_correspondences:
         reason = (f"only {n_corr} scene points lie on the model (need "
                   f"{cfg.min_correspondences})")
+        undetermined = local >= cfg.min_fitness  # the few points there do fit
     elif local < cfg.min_fitness:
         reason = (f"only {local:.1%} of the scene points near the model lie on it (need "
                   f"{cfg.min_fitness:.0%})")
@@ -438,13 +441,14 @@ def verify(T_cam_bone: np.ndarray, scene, model: BoneModel, depth_m: np.ndarray,
     elif sigma_tre > cfg.max_tre_sigma_m:
         reason = (f"the points seen pin the bone down to {sigma_tre * 1e3:.2f} mm only "
                   f"(allowed {cfg.max_tre_sigma_m * 1e3:.2f} mm)")
+        undetermined = True  # everything seen agrees with the pose; there is too little of it
     elif support < cfg.min_support:
         reason = (f"only {support:.0%} of the model's visible surface was seen (need "
                   f"{cfg.min_support:.0%})")
     else:
         reason = ""
     return Verification(fitness, local, rmse, n_corr, violation, support, sunk, sigma_tre,
-                        reason)
+                        reason, undetermined)
 
 
 def depth_agreement(T_cam_bone: np.ndarray, model: BoneModel, depth_m: np.ndarray,

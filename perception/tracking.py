@@ -14,9 +14,14 @@ Each frame:
 4. **check** — the same tests as registration (local fitness, inlier RMSE, free space against
    the depth image, enough correspondences, the predicted TRE; not the visible-surface support,
    which occlusion lowers by design) plus the jump between the prediction and the result. A
-   failure makes the state ``lost``: no pose is reported, and from the next frame on a global
-   registration (perception.registration.register) is tried every ``reacquire_every`` frames
-   until one is accepted.
+   failure makes the state ``lost``: no pose is reported until a pose passes the checks again.
+   For the first ``local_reacquire_frames`` lost frames, each frame first tries the same ICP
+   and checks from the last tracked pose (held still: an obstacle passing in front hides the
+   bone, it rarely moves it). A global registration (perception.registration.register) is
+   tried every ``reacquire_every`` frames when that attempt contradicts the held pose (or is
+   not made), but only every ``hidden_reacquire_every`` frames when it merely lacks evidence
+   (too few points, or too few to pin the pose down: the bone is hidden, and a global search
+   on the same points, with stricter checks, would not do better).
 
 Latency is measured per frame (``TrackResult.latency_s``).
 """
@@ -76,6 +81,13 @@ class TrackingConfig:
       free); at 0.9 mm 60 % hidden mostly reports loss, as the issue allows.
     - ``velocity_gain`` 1: the constant-velocity prediction (0.5 and 0 gave the same TRE on the
       issue's 5 mm / 2° motions).
+    - ``local_reacquire_frames`` 30 (1 s at 30 Hz): a local attempt costs one tracking step
+      (~3-5 ms) against ~0.1-0.3 s for a global registration, and passes the same checks; in
+      the lab experiment the LWR4+ hides the bone for a few frames and leaves it where it was.
+      0 turns local re-acquisition off.
+    - ``hidden_reacquire_every`` 10 (3 Hz at 30 Hz): in the lab experiment with a static
+      camera at 320×240 the LWR4+ hid the bone for 9 frames, and every one of the 9 global
+      registrations (0.25-0.55 s each) was rejected, as the local attempts were.
     """
 
     icp: str = "plane"
@@ -91,6 +103,8 @@ class TrackingConfig:
     max_tre_sigma_m: float = 0.0009
     max_points: int = 1200
     reacquire_every: int = 1
+    local_reacquire_frames: int = 30
+    hidden_reacquire_every: int = 10
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
 
     def __post_init__(self) -> None:
@@ -99,9 +113,13 @@ class TrackingConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"tracking {name} {v} must be a positive number")
-        for name in ("max_iterations", "min_correspondences", "reacquire_every", "max_points"):
+        for name in ("max_iterations", "min_correspondences", "reacquire_every", "max_points",
+                     "hidden_reacquire_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"tracking {name} must be >= 1, got {getattr(self, name)}")
+        if int(self.local_reacquire_frames) < 0:
+            raise ValueError("tracking local_reacquire_frames must be >= 0, got "
+                             f"{self.local_reacquire_frames}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,7 +129,7 @@ class TrackResult:
     state: str  # "tracking" or "lost"
     reason: str  # why the pose was lost or not re-acquired ("" while tracking)
     latency_s: float  # wall time of this update [s]
-    reacquired: bool  # the pose came from a global registration this frame
+    reacquired: bool  # the pose was re-acquired this frame (from the last pose, or globally)
     verification: Verification | None
     n_points: int  # cropped scene points used
     _T_cam_bone: np.ndarray | None = field(default=None, repr=False)
@@ -156,6 +174,7 @@ class Tracker:
         self.cfg = cfg or TrackingConfig()
         self._T_wb: np.ndarray | None = None  # last tracked pose, world
         self._T_wb_prev: np.ndarray | None = None
+        self._T_wb_held: np.ndarray | None = None  # last tracked pose while lost, world
         self._lost_frames = 0
         self._target = model_down(model, self.cfg.model_voxel_m)
         self._corners = model.box_corners_m(self.cfg.crop_margin_m)
@@ -173,9 +192,12 @@ class Tracker:
         """Begin tracking from a known pose (e.g. an accepted registration), at rest."""
         self._T_wb = np.asarray(T_world_cam_est, float) @ np.asarray(T_cam_bone, float)
         self._T_wb_prev = None
+        self._T_wb_held = None
         self._lost_frames = 0
 
     def lose(self) -> None:
+        if self._T_wb is not None:
+            self._T_wb_held = self._T_wb
         self._T_wb_prev = None
         self._T_wb = None
         self._lost_frames = 0
@@ -201,11 +223,22 @@ class Tracker:
         T_wc = np.asarray(T_world_cam_est, float)
         if self._T_wb is None:
             return self._reacquire(depth_m, k, T_wc, t0)
-        T_wb_pred = self.predicted_world()
+        T_cb, reason, n, ver, _ = self._step(depth_m, k, T_wc, self.predicted_world())
+        if T_cb is None:
+            return self._fail(reason, t0, n, ver)
+        self._T_wb_prev, self._T_wb = self._T_wb, T_wc @ T_cb
+        return TrackResult(TRACKING, "", time.perf_counter() - t0, False, ver, n, T_cb)
+
+    # ----------------------------------------------------------------------------------------
+
+    def _step(self, depth_m, k, T_wc: np.ndarray, T_wb_pred: np.ndarray):
+        """One ICP from the predicted world pose and the checks: (T_cam_bone or None, why
+        not, cropped points, verification, whether it failed for lack of evidence only)."""
         T_cb_pred = inv_T(T_wc) @ T_wb_pred
         pts = self._crop(depth_m, k, T_cb_pred, T_wc)
         if len(pts) < self.cfg.min_correspondences:
-            return self._fail(f"only {len(pts)} points where the bone should be", t0, len(pts))
+            return (None, f"only {len(pts)} points where the bone should be", len(pts), None,
+                    True)
         cloud = as_cloud(pts).voxel_down_sample(self.cfg.voxel_m)
         if len(cloud.points) > self.cfg.max_points:  # a big bone: coarser, same time budget
             scale = math.sqrt(len(cloud.points) / self.cfg.max_points)
@@ -215,15 +248,12 @@ class Tracker:
         T_cb = inv_T(T_bc)
         jump_m, jump_deg = pose_error(T_cb, T_cb_pred)
         ver = verify(T_cb, cloud, self.model, depth_m, k, None, self._ver_cfg)
-        if not ver.passed:
-            return self._fail(ver.reason, t0, len(pts), ver)
         if jump_m > self.cfg.max_jump_m or jump_deg > self.cfg.max_jump_deg:
-            return self._fail(f"jumped {jump_m * 1e3:.1f} mm / {jump_deg:.1f} deg from the "
-                              "prediction", t0, len(pts), ver)
-        self._T_wb_prev, self._T_wb = self._T_wb, T_wc @ T_cb
-        return TrackResult(TRACKING, "", time.perf_counter() - t0, False, ver, len(pts), T_cb)
-
-    # ----------------------------------------------------------------------------------------
+            return (None, f"jumped {jump_m * 1e3:.1f} mm / {jump_deg:.1f} deg from the "
+                    "prediction", len(pts), ver, False)
+        if not ver.passed:
+            return None, ver.reason, len(pts), ver, ver.undetermined
+        return T_cb, "", len(pts), ver, False
 
     def _crop(self, depth_m, k, T_cb_pred: np.ndarray, T_wc: np.ndarray) -> np.ndarray:
         corners = self._corners @ T_cb_pred[:3, :3].T + T_cb_pred[:3, 3]
@@ -243,7 +273,18 @@ class Tracker:
 
     def _reacquire(self, depth_m, k, T_wc: np.ndarray, t0: float) -> TrackResult:
         self._lost_frames += 1
-        if (self._lost_frames - 1) % self.cfg.reacquire_every:
+        every = self.cfg.reacquire_every
+        if self._T_wb_held is not None and self._lost_frames <= self.cfg.local_reacquire_frames:
+            T_cb, reason, n, ver, undetermined = self._step(depth_m, k, T_wc, self._T_wb_held)
+            if T_cb is not None:
+                self.start(T_cb, T_wc)
+                return TrackResult(TRACKING, "", time.perf_counter() - t0, True, ver, n, T_cb)
+            if undetermined:
+                every = self.cfg.hidden_reacquire_every
+                if (self._lost_frames - 1) % every:
+                    return TrackResult(LOST, f"hidden: {reason}", time.perf_counter() - t0,
+                                       False, ver, n)
+        if (self._lost_frames - 1) % every:
             return TrackResult(LOST, "waiting to re-register", time.perf_counter() - t0, False,
                                None, 0)
         res = register(depth_m, k, self.model, self.roi, T_wc, self.table,

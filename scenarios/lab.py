@@ -20,8 +20,9 @@ Metric definitions (DESIGN.md §4):
 - "during the crossing" is while the tip is inside the cone of the camera's start pose (within
   one cone radius of the crossing point along its line);
 - the visible fraction compares the bone pixels seen with those of an unobstructed view;
-- the registration error is the mean vertex distance between the tracked pose (mapped to the
-  world through the hand-eye estimate) and the true pose;
+- the registration error is the mean vertex distance (over an evenly strided subset of at most
+  2000 model vertices) between the tracked pose (mapped to the world through the hand-eye
+  estimate) and the true pose;
 - the detection latency runs from the first tick any LWR4+ collision geom is inside the true
   cone to the cone watch reporting an obstacle.
 """
@@ -42,6 +43,7 @@ NAME = "lab"
 HELP = "the paper's lab experiment: register, track, watch the cone, escape the LWR4+"
 PLOTS = ["los_distance_m", "angle_ab_deg", "visible_fraction", "registration_error_mm"]
 DEFAULT_HANDEYE = common.DEFAULT_OUT_DIR / "handeye.json"
+TRE_VERTICES = 2000
 
 
 def planners_list(text: str) -> tuple[str, ...]:
@@ -208,6 +210,12 @@ class PlannerRun:
             self.model = load_bone_model([PHANTOM_PARTS[p] for p in self.scene.config.bone.parts])
         self.arm = ArmModel()
         self.X = T_E_C
+        # The registration error's vertices: an evenly strided subset of at most TRE_VERTICES
+        # of the model's. On the knee phantom (23k vertices) its mean differed from the full
+        # mean by at most 0.5 % over 200 random 1 mm / 0.5° pose errors (measured), at a
+        # tenth of the cost.
+        step = -(-len(self.model.vertices_m) // TRE_VERTICES)
+        self.tre_vertices_m = np.ascontiguousarray(self.model.vertices_m[::step])
         rng = np.random.default_rng(args.seed)
         self.roi = user_roi(self.truth, self.model, rng)
         table_z = table_height_m(self.scene)
@@ -367,7 +375,7 @@ class PlannerRun:
         elif self.T_cb is not None:
             q = self.sim.joint_positions("iiwa")
             T_wb_est = self.arm.flange(q).T_base_flange @ self.X @ self.T_cb
-            s.reg_err_mm.append(_tre_mm(self.model.vertices_m, T_wb_est, tr.T_world_bone))
+            s.reg_err_mm.append(_tre_mm(self.tre_vertices_m, T_wb_est, tr.T_world_bone))
         else:
             s.reg_err_mm.append(float("nan"))
         if tr.arm_contacts():
@@ -375,6 +383,36 @@ class PlannerRun:
         q = self.sim.joint_positions("iiwa")
         if np.any(q < self.arm.q_min) or np.any(q > self.arm.q_max):
             self.limit_violations += 1
+
+    def run(self, rec=None, prefix: str = "", world: bool = False) -> float:
+        """The whole run; returns its wall time [s]. ``rec``: a Recorder for the plots
+        (under ``prefix``) and, with ``world``, the 3D scene and the camera; None records
+        nothing (benchmarks/lab.py times it both ways)."""
+        from scenarios import recording as R
+
+        stream = None
+        if rec is not None and world:
+            stream = R.CameraStream(rec, self.args.record_hz, self.args.max_points)
+        t0 = time.perf_counter()
+        n_vis = 0
+        while self.sim.time_s < self.duration - 1e-9:
+            self.sim.step()
+            frame = self.sim.poll_depth()
+            seen = self.inject_faults(frame) if frame is not None else None
+            if seen is not None:
+                self.perceive(seen)
+            self.control()
+            self.measure(frame is not None)
+            if frame is None:
+                continue
+            n_vis += 1
+            if n_vis % 3 == 1:  # 10 Hz: a bone-only depth render each
+                self.series.visible.append(self.truth.visible_bone_fraction())
+            if rec is not None:
+                _record_plots(rec, self, prefix)
+                if stream is not None:
+                    _record_world(rec, stream, self, frame)
+        return time.perf_counter() - t0
 
     def summary(self, wall_s: float) -> dict:
         s = self.series
@@ -507,26 +545,8 @@ def run(args: argparse.Namespace) -> dict:
                 rec.log_text("world/info", f"3D view: planner '{shown}', obstacle "
                              f"{args.obstacle_speed:g} m/s; plots: {', '.join(args.planners)}",
                              static=True)
-            stream = R.CameraStream(rec, args.record_hz, args.max_points)
-            t0 = time.perf_counter()
-            n_vis = 0
             try:
-                while run_.sim.time_s < run_.duration - 1e-9:
-                    run_.sim.step()
-                    frame = run_.sim.poll_depth()
-                    seen = run_.inject_faults(frame) if frame is not None else None
-                    if seen is not None:
-                        run_.perceive(seen)
-                    run_.control()
-                    run_.measure(frame is not None)
-                    if frame is not None:
-                        n_vis += 1
-                        if n_vis % 3 == 1:  # 10 Hz: two segmentation renders each
-                            run_.series.visible.append(run_.truth.visible_bone_fraction())
-                        _record_plots(rec, run_, prefix)
-                        if planner == shown:
-                            _record_world(rec, stream, run_, frame)
-                wall = time.perf_counter() - t0
+                wall = run_.run(rec, prefix, world=planner == shown)
             finally:
                 run_.sim.close()
             runs_out.append(run_.summary(wall))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -36,6 +38,53 @@ class DepthFrame:
     def points_organized(self) -> np.ndarray:
         """(H, W, 3) points in C [m], NaN where invalid."""
         return backproject(self.depth_m, self.rays, organized=True)
+
+
+_HIDDEN_GROUP = 5  # a geom group no MjvOption here draws
+
+
+@contextlib.contextmanager
+def hidden_geoms(model: mujoco.MjModel, hide: np.ndarray):
+    """Within the block, the geoms where ``hide`` is True are in a group that is not drawn
+    (``mjv_updateScene`` reads ``geom_group``; physics does not)."""
+    if not hide.any():
+        yield
+        return
+    saved = model.geom_group.copy()
+    model.geom_group[hide] = _HIDDEN_GROUP
+    try:
+        yield
+    finally:
+        model.geom_group[:] = saved
+
+
+class FrustumCuller:
+    """Which geoms' bounding spheres (``geom_rbound``) lie wholly outside a camera's frustum.
+
+    Conservative: a geom is culled only if its bounding sphere is on the outer side of one of
+    the four side planes or entirely behind the camera, so the rendered image cannot change.
+    Planes (``rbound`` 0, infinite) are never culled.
+    """
+
+    def __init__(self, model: mujoco.MjModel, camera_id: int, aspect: float) -> None:
+        self.camera_id = camera_id
+        ty = math.tan(math.radians(float(model.cam_fovy[camera_id])) / 2)
+        tx = ty * aspect
+        # Outward unit normals of the side planes in the camera frame (optical axis -z):
+        # right x = -z tx, left, top y = -z ty, bottom; a point p is outside when n·p > r.
+        n = np.array([[1.0, 0.0, tx], [-1.0, 0.0, tx], [0.0, 1.0, ty], [0.0, -1.0, ty]])
+        self._normals = n / np.linalg.norm(n, axis=1, keepdims=True)
+        self._rbound = model.geom_rbound.copy()
+        self._cullable = self._rbound > 0
+
+    def outside(self, data: mujoco.MjData) -> np.ndarray:
+        """(ngeom,) bool: True for geoms the camera cannot see at this state."""
+        c = data.cam_xpos[self.camera_id]
+        R = data.cam_xmat[self.camera_id].reshape(3, 3)
+        p_cam = (data.geom_xpos - c) @ R  # rows: geom centres in the camera frame
+        out = (p_cam @ self._normals.T > self._rbound[:, None]).any(axis=1)
+        out |= p_cam[:, 2] > self._rbound
+        return out & self._cullable
 
 
 class _DepthRenderer:
@@ -73,12 +122,25 @@ class _DepthRenderer:
         self._c = np.float32(-0.5 * c - 0.5)
         self._d = np.float32(-0.5 * d)
         self._catmask = int(mujoco.mjtCatBit.mjCAT_STATIC | mujoco.mjtCatBit.mjCAT_DYNAMIC)
+        self.camera_id = camera_id
+        self._culler = FrustumCuller(model, camera_id, width / height)
 
-    def render(self, data: mujoco.MjData) -> np.ndarray:
-        """A new (H, W) float32 planar depth image [m], row 0 at the top."""
+    def render(self, data: mujoco.MjData, only_geoms: np.ndarray | None = None) -> np.ndarray:
+        """A new (H, W) float32 planar depth image [m], row 0 at the top.
+
+        Geoms wholly outside the view frustum are not sent to GL (the image is the same, tested;
+        it saves the vertex work of the arm behind the camera). ``only_geoms``: draw these alone.
+        """
         self._gl.make_current()
-        mujoco.mjv_updateScene(self.model, data, self._opt, None, self._cam, self._catmask,
-                               self._scene)
+        hide = self._culler.outside(data)
+        if only_geoms is not None:
+            hide = hide.copy()
+            keep = np.zeros_like(hide)
+            keep[np.asarray(only_geoms, dtype=int)] = True
+            hide |= ~keep
+        with hidden_geoms(self.model, hide):
+            mujoco.mjv_updateScene(self.model, data, self._opt, None, self._cam, self._catmask,
+                                   self._scene)
         mujoco.mjr_render(self._rect, self._scene, self._ctx)
         mujoco.mjr_readPixels(None, self._zbuf, self._rect, self._ctx)
         out = self._zbuf[::-1] + self._c  # the GL buffer is bottom-up
@@ -128,6 +190,7 @@ class DepthCamera:
                 f"{str(err).splitlines()[0] if str(err) else ''}); {INSTALL_HINT}"
             ) from err
         self._seg_renderer: mujoco.Renderer | None = None
+        self._last_clean: tuple[float, np.ndarray] | None = None
 
     @property
     def width(self) -> int:
@@ -137,16 +200,29 @@ class DepthCamera:
     def height(self) -> int:
         return self.intrinsics.height
 
-    def render_clean(self, data: mujoco.MjData) -> np.ndarray:
-        """Noise-free planar depth [m] straight from the z-buffer (0 beyond the far plane)."""
-        depth = self._renderer.render(data)
+    def render_clean(self, data: mujoco.MjData,
+                     only_geoms: np.ndarray | None = None) -> np.ndarray:
+        """Noise-free planar depth [m] straight from the z-buffer (0 beyond the far plane).
+
+        ``only_geoms``: these geoms alone (ground truth, e.g. an unobstructed view of the bone).
+        """
+        depth = self._renderer.render(data, only_geoms)
         depth[depth >= self._renderer.far_m * 0.999] = 0.0
         return depth
 
     def render(self, data: mujoco.MjData) -> DepthFrame:
         """A sensor frame: clean render, then the noise and validity model."""
-        depth = self.noise.apply(self.render_clean(data), self.intrinsics)
+        clean = self.render_clean(data)
+        self._last_clean = (float(data.time), clean)
+        depth = self.noise.apply(clean, self.intrinsics)
         return DepthFrame(float(data.time), depth, self.intrinsics, self.rays)
+
+    def clean_depth_now(self, data: mujoco.MjData) -> np.ndarray:
+        """The noise-free depth [m] of the state ``data`` is in now: the one behind the last
+        sensor frame if that was rendered at this time, else a fresh render. Ground truth."""
+        if self._last_clean is not None and self._last_clean[0] == float(data.time):
+            return self._last_clean[1]
+        return self.render_clean(data)
 
     def render_segmentation(self, data: mujoco.MjData,
                             only_geoms: np.ndarray | None = None) -> np.ndarray:
@@ -158,17 +234,12 @@ class DepthCamera:
         if self._seg_renderer is None:
             self._seg_renderer = mujoco.Renderer(self.model, height=self.height, width=self.width)
             self._seg_renderer.enable_segmentation_rendering()
-        saved = None
+        hide = np.zeros(self.model.ngeom, dtype=bool)
         if only_geoms is not None:
-            hidden_group = 5  # not drawn by the default MjvOption
-            saved = self.model.geom_group.copy()
-            self.model.geom_group[:] = hidden_group
-            self.model.geom_group[np.asarray(only_geoms, dtype=int)] = saved[only_geoms]
-        try:
+            hide[:] = True
+            hide[np.asarray(only_geoms, dtype=int)] = False
+        with hidden_geoms(self.model, hide):
             self._seg_renderer.update_scene(data, camera=self.camera_id)
-        finally:
-            if saved is not None:
-                self.model.geom_group[:] = saved
         seg = self._seg_renderer.render()
         ids = seg[..., 0].copy()
         ids[seg[..., 1] != int(mujoco.mjtObj.mjOBJ_GEOM)] = -1

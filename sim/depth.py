@@ -172,9 +172,39 @@ class XtionNoise:
         return sigma + angular
 
 
+# Gaussian deviates by inverse-CDF lookup: 16-bit uniform draws index a table of the standard
+# normal's quantiles at (i + 0.5) / 2^16. The draws are exact Gaussian quantiles quantised to
+# 1/65536 of probability, with the tails cut at ±4.33 σ (1 draw in 65536 lands in the outermost
+# cell); mean, σ and kurtosis match a Gaussian to < 0.2 % (tests/test_depth.py). It is ~4x
+# cheaper than numpy's ziggurat at 640x480 (0.6 against 2.4-3.3 ms, measured on one core).
+_GAUSS_LEVELS = 1 << 16
+# The angular term's θ²/(π/2 − θ)² tabulated over cos²θ (bin centres); with 16384 bins it is
+# within 1.5 µm of the formula over 0-75° (measured), far below the axial noise.
+_ANGULAR_BINS = 1 << 14
+
+
+@functools.lru_cache(maxsize=1)
+def _normal_quantiles() -> np.ndarray:
+    from scipy.special import ndtri
+
+    return ndtri((np.arange(_GAUSS_LEVELS) + 0.5) / _GAUSS_LEVELS).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=1)
+def _angular_table() -> np.ndarray:
+    cos2 = (np.arange(_ANGULAR_BINS) + 0.5) / _ANGULAR_BINS
+    theta = np.minimum(np.arccos(np.sqrt(cos2)), 1.5)  # the clamp of XtionNoise.sigma_m
+    return (theta**2 / (np.pi / 2 - theta) ** 2).astype(np.float32)
+
+
 @dataclass
 class NoiseModel:
-    """Applies :class:`XtionNoise` to a clean depth image with a seeded generator."""
+    """Applies :class:`XtionNoise` to a clean depth image with a seeded generator.
+
+    The hot path evaluates σ_z exactly in z and through a table in the incidence (see
+    ``_ANGULAR_BINS``), and draws the Gaussian by inverse-CDF lookup (see ``_GAUSS_LEVELS``);
+    :meth:`XtionNoise.sigma_m` is the reference formula.
+    """
 
     params: XtionNoise = field(default_factory=XtionNoise)
     seed: int = 0
@@ -185,21 +215,50 @@ class NoiseModel:
     def reseed(self, seed: int) -> None:
         """Restart the noise sequence from ``seed``."""
         self.seed = seed
-        self._rng = np.random.default_rng(seed)
+        self._bits = np.random.SFC64(seed)
+
+    def standard_normal(self, shape: tuple[int, ...]) -> np.ndarray:
+        """float32 N(0, 1) draws of ``shape`` from this model's generator (see module note)."""
+        n = math.prod(shape)
+        raw = self._bits.random_raw(-(-n // 4)).view(np.uint16)[:n]
+        return np.take(_normal_quantiles(), raw).reshape(shape)
 
     def apply(self, depth_m: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
         """Return a new noisy depth image: range gating always, noise and grazing if enabled."""
-        p = self.params
         z = depth_m.astype(np.float32, copy=True)
-        out_of_range = (z < p.range_min_m) | (z > p.range_max_m)
+        sigma, invalid = self.sigma_image(z, intrinsics)
+        if sigma is not None:
+            sigma *= self.standard_normal(z.shape)
+            z += sigma
+        z[invalid] = 0.0
+        return z
+
+    def sigma_image(self, depth_m: np.ndarray, intrinsics: Intrinsics
+                    ) -> tuple[np.ndarray | None, np.ndarray]:
+        """(σ_z per pixel [m] float32, or None with the noise off; the pixels that read
+        invalid) for a clean planar depth image [m]."""
+        p = self.params
+        f32 = np.float32
+        z = depth_m.astype(np.float32, copy=False)
+        invalid = z < f32(p.range_min_m)
+        invalid |= z > f32(p.range_max_m)
+        sigma = None
         if p.enabled:
             cos2 = incidence_cos2(z, intrinsics)
+            for edge in (cos2[0], cos2[-1], cos2[:, 0], cos2[:, -1]):
+                edge[...] = 1.0  # no gradient on the border: no angular term, never grazing
             with np.errstate(invalid="ignore"):
-                out_of_range |= cos2 < np.float32(math.cos(math.radians(p.grazing_max_deg)) ** 2)
-                # The angular term is below 10 µm under 20°: evaluate it only where it matters.
-                oblique = cos2 < np.float32(math.cos(math.radians(20.0)) ** 2)
-            sigma = p.sigma_m(z)
-            sigma[oblique] = p.sigma_m(z[oblique], np.arccos(np.sqrt(cos2[oblique])))
-            z += sigma * self._rng.standard_normal(z.shape, dtype=np.float32)
-        z[out_of_range] = 0.0
-        return z
+                invalid |= cos2 < f32(math.cos(math.radians(p.grazing_max_deg)) ** 2)
+            with np.errstate(invalid="ignore"):  # NaN only where z = 0 (invalid anyway)
+                idx = np.multiply(cos2, f32(_ANGULAR_BINS), out=cos2).astype(np.intp)
+            np.clip(idx, 0, _ANGULAR_BINS - 1, out=idx)
+            zs = np.maximum(z, f32(1e-6))
+            sigma = np.take(_angular_table(), idx)
+            sigma *= f32(p.angular_coef_m)
+            sigma /= np.sqrt(zs, out=zs)
+            dz = z - f32(p.z_ref_m)
+            dz *= dz
+            dz *= f32(p.sigma_quad_m_per_m2)
+            sigma += dz
+            sigma += f32(p.sigma_base_m)
+        return sigma, invalid

@@ -43,6 +43,15 @@ class GroundTruth:
             and m.geom_contype[g] + m.geom_conaffinity[g] > 0
         ]
         self._ee_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{LWR4_PREFIX}/ee")
+        # Per geom: the body's name, the first component of it (the attached model: "iiwa14",
+        # "lwr4", "table", ... or the body itself) as an integer label, and whether it is a robot.
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(b)) or "world"
+                 for b in m.geom_bodyid]
+        roots = [n.split("/")[0] for n in names]
+        labels = {r: i for i, r in enumerate(dict.fromkeys(roots))}
+        self._geom_body_name = names
+        self._geom_root = np.array([labels[r] for r in roots], dtype=int)
+        self._geom_robot = np.array([r in ("iiwa14", "lwr4") for r in roots])
 
     @property
     def T_world_bone(self) -> np.ndarray:
@@ -103,12 +112,23 @@ class GroundTruth:
 
     def visible_bone_fraction(self) -> float:
         """Fraction of the bone's unobstructed image (its pixels with everything else hidden)
-        that the camera sees now [0, 1]; 0 when the bone is out of view."""
+        that the camera sees now [0, 1]; 0 when the bone is out of view.
+
+        From two clean depth renders: the scene's (the one behind the last sensor frame when it
+        is of this instant) and the bone's alone. A bone pixel is seen where both agree to
+        0.1 mm (the same triangles under the same transform rasterise to the same depth); the
+        segmentation render gives the same counts but costs two colour read-backs.
+        """
         cam = self._sim.camera
-        bone = self.bone_geom_ids()
-        seen = np.count_nonzero(np.isin(cam.render_segmentation(self._sim.data), bone))
-        alone = np.count_nonzero(np.isin(cam.render_segmentation(self._sim.data, bone), bone))
-        return seen / alone if alone else 0.0
+        d = self._sim.data
+        scene = cam.clean_depth_now(d)
+        alone = cam.render_clean(d, only_geoms=self.bone_geom_ids())
+        bone_px = alone > 0
+        n_alone = np.count_nonzero(bone_px)
+        if n_alone == 0:
+            return 0.0
+        seen = np.count_nonzero(np.abs(scene[bone_px] - alone[bone_px]) <= 1e-4)
+        return seen / n_alone
 
     def bone_geom_ids(self) -> np.ndarray:
         m = self._sim.model
@@ -116,13 +136,10 @@ class GroundTruth:
 
     def arm_contacts(self) -> list[tuple[str, str]]:
         """Pairs of bodies of different robots (or robot and bone/table) in contact now."""
-        m, d = self._sim.model, self._sim.data
-        out = []
-        body = mujoco.mjtObj.mjOBJ_BODY
-        for c in d.contact[: d.ncon]:
-            b1 = mujoco.mj_id2name(m, body, int(m.geom_bodyid[c.geom1])) or "world"
-            b2 = mujoco.mj_id2name(m, body, int(m.geom_bodyid[c.geom2])) or "world"
-            r1, r2 = b1.split("/")[0], b2.split("/")[0]
-            if r1 != r2 and ({r1, r2} & {"iiwa14", "lwr4"}):
-                out.append((b1, b2))
-        return out
+        d = self._sim.data
+        if d.ncon == 0:
+            return []
+        g = d.contact.geom[: d.ncon]
+        bad = ((self._geom_root[g[:, 0]] != self._geom_root[g[:, 1]])
+               & (self._geom_robot[g[:, 0]] | self._geom_robot[g[:, 1]]))
+        return [(self._geom_body_name[a], self._geom_body_name[b]) for a, b in g[bad]]

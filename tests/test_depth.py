@@ -126,6 +126,33 @@ def test_grazing_incidence_reads_invalid_and_noisier():
     assert np.all(frame.depth_m[graze] == 0)
 
 
+def test_fast_sigma_image_matches_the_formula_on_an_oblique_floor():
+    q = [math.cos(math.radians(30)), math.sin(math.radians(30)), 0, 0]  # pitched 60 deg
+    cam, clean = _render(_model(cam_pos="0 0 1.2", cam_quat=" ".join(map(str, q))),
+                         noise=CLEAN)
+    model = NoiseModel(XtionNoise())
+    sigma, invalid = model.sigma_image(clean.depth_m, cam.intrinsics)
+    theta = incidence_angle_rad(clean.depth_m, cam.intrinsics)
+    ok = ~invalid & np.isfinite(theta)
+    assert ok.sum() > 50_000 and theta[ok].max() > math.radians(70)
+    exact = model.params.sigma_m(clean.depth_m[ok], theta[ok])
+    assert np.max(np.abs(sigma[ok] - exact)) < 5e-6  # the angular table's resolution
+    assert np.all(invalid[(theta > math.radians(75.5)) & (clean.depth_m > 0)])
+
+
+def test_gaussian_draws_have_normal_moments_and_bounded_tails():
+    x32 = NoiseModel(XtionNoise(), seed=11).standard_normal((1000, 1000))
+    assert x32.dtype == np.float32 and x32.shape == (1000, 1000)
+    x = x32.astype(np.float64)
+    assert abs(x.mean()) < 0.005
+    assert abs(x.std() - 1.0) < 0.002
+    assert abs(((x - x.mean()) ** 4).mean() / x.var() ** 2 - 3.0) < 0.02
+    assert abs(np.mean(np.abs(x) > 2.0) - 0.0455) < 0.002
+    assert 4.3 < np.abs(x).max() < 4.34  # the table's outermost quantile
+    again = NoiseModel(XtionNoise(), seed=11).standard_normal((1000, 1000))
+    assert np.array_equal(again, x32)
+
+
 def test_incidence_angle_of_a_tilted_plane():
     q = [math.cos(math.radians(15)), math.sin(math.radians(15)), 0, 0]
     cam, frame = _render(_model(cam_pos="0 0 1.2", cam_quat=" ".join(map(str, q))))

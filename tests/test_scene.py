@@ -285,8 +285,47 @@ def test_visible_bone_fraction_drops_when_the_obstacle_covers_the_bone(lab):
     motion = LineMotion(tuple(0.5 * (start + end)), tuple(end), 0.1, start_delay_s=5.0)
     sim.add_agent(LineFollower(sim, motion, 0.2))
     sim.step()
-    assert truth.visible_bone_fraction() < 0.7
+    frac = truth.visible_bone_fraction()
+    assert frac < 0.7
     assert sim.model.geom_group.max() < 5  # groups restored after the bone-only render
+    # The depth-based count agrees with the ground-truth segmentation's.
+    bone = truth.bone_geom_ids()
+    seen = np.count_nonzero(np.isin(sim.camera.render_segmentation(sim.data), bone))
+    alone = np.count_nonzero(np.isin(sim.camera.render_segmentation(sim.data, bone), bone))
+    assert frac == pytest.approx(seen / alone, abs=0.02)
+    sim.close()
+
+
+def test_frustum_culling_leaves_the_depth_image_unchanged(lab):
+    from sim.camera import hidden_geoms
+
+    sim = Simulation(lab, SimConfig(resolution=(320, 240)))
+    truth = GroundTruth(sim)
+    start, end = crossing_line(truth.target_world_m, truth.T_world_cam[:3, 3], 0.25)
+    motion = LineMotion(tuple(start), tuple(end), 0.4, start_delay_s=0.0)
+    sim.add_agent(LineFollower(sim, motion, 3.0))
+    renderer = sim.camera._renderer
+    culled_total = 0
+    for _ in range(6):  # the LWR4+ on its way through the view
+        for _ in range(25):
+            sim.step()
+        culled = renderer._culler.outside(sim.data)
+        culled_total += int(culled.sum())
+        with_culling = renderer.render(sim.data).copy()
+        none = np.zeros_like(culled)
+        renderer._culler.outside = lambda data, none=none: none
+        try:
+            without = renderer.render(sim.data)
+        finally:
+            del renderer._culler.outside
+        assert np.array_equal(with_culling, without)
+    # The iiwa's own links are behind the camera: culled on every frame.
+    iiwa_link1 = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_BODY, "iiwa14/link1")
+    assert renderer._culler.outside(sim.data)[sim.model.geom_bodyid == iiwa_link1].all()
+    assert culled_total > 0
+    with hidden_geoms(sim.model, np.ones(sim.model.ngeom, dtype=bool)):
+        assert sim.model.geom_group.min() == 5
+    assert sim.model.geom_group.max() < 5
     sim.close()
 
 
@@ -306,3 +345,16 @@ def test_render_mesh_decimation_stays_within_0_1_mm_of_the_bone():
         d = scene.compute_distance(open3d.core.Tensor(full.vertices_m.astype(np.float32))).numpy()
         assert np.percentile(d, 99) < 1e-4, (path, np.percentile(d, 99))
         assert d.max() < 2.5e-4, (path, d.max())
+
+
+def test_arm_contacts_name_the_bodies_of_a_robot_touching_something_else(lab):
+    sim = Simulation(lab, SimConfig(render=False))
+    truth = GroundTruth(sim)
+    assert truth.arm_contacts() == []
+    T = truth.T_world_bone.copy()
+    T[:3, 3] += truth.obstacle_tip_world_m - truth.target_world_m  # bone onto the LWR4+ tip
+    truth.set_bone_pose(T)
+    mujoco.mj_forward(sim.model, sim.data)
+    pairs = truth.arm_contacts()
+    assert pairs and all({a.split("/")[0], b.split("/")[0]} & {"lwr4"} for a, b in pairs)
+    assert any("bone" in a + b or "knee" in a + b for a, b in pairs), pairs

@@ -1,0 +1,142 @@
+"""Real-time factor of the lab experiment and the size of its default recording (issue 6).
+
+    python benchmarks/lab.py [--resolutions 320x240,640x480] [--planners static,paper]
+                             [--size-duration 20]
+
+Runs on one core (the process pins itself to CPU 0 where the OS allows it). For each resolution
+and planner it runs the lab experiment's loop (physics, 30 Hz depth with the Xtion noise,
+tracking, cone watch, escape planner and IK, and the truth metrics of the summary) twice on the
+same seed: without recording, and recording to an `.rrd` as `regassist lab` does. It prints the
+real-time factor (simulated s / wall s of the loop; the hand-eye calibration, scene build and
+obstacle plan before it are not counted, the initial registration in the first frame is) and
+the cost of each stage per depth frame. Then it runs `regassist lab --duration S` with the
+default options (640x480, static and paper) and prints the size of the recording.
+
+All numbers come from this one run: the machine is shared, so compare ratios measured together
+rather than absolute figures across runs.
+
+Targets (issue 6): without recording >= 3x at 320x240 and >= 1.5x at 640x480; with recording
+>= 2.5x and >= 1.2x; the default 20 s recording <= 150 MB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import sim  # noqa: E402,F401  (selects the GL backend first)
+from scenarios import lab  # noqa: E402
+from scenarios import recording as R  # noqa: E402
+from scenarios.recording import Recorder  # noqa: E402
+
+STAGES = ("render+noise", "tracking", "cone watch", "control", "truth metrics", "recording")
+
+
+class _Timed:
+    """Wraps one bound method and adds its wall time to a stage's total."""
+
+    def __init__(self, totals: dict, stage: str, fn) -> None:
+        self.totals, self.stage, self.fn = totals, stage, fn
+
+    def __call__(self, *a, **kw):
+        t0 = time.perf_counter()
+        try:
+            return self.fn(*a, **kw)
+        finally:
+            self.totals[self.stage] += time.perf_counter() - t0
+
+
+def _instrument(run: lab.PlannerRun, totals: dict) -> None:
+    cam = run.sim.camera
+    cam.render = _Timed(totals, "render+noise", cam.render)
+    run.tracker.update = _Timed(totals, "tracking", run.tracker.update)
+    run.cone.update = _Timed(totals, "cone watch", run.cone.update)
+    run.control = _Timed(totals, "control", run.control)
+    run.measure = _Timed(totals, "truth metrics", run.measure)
+    run.truth.visible_bone_fraction = _Timed(totals, "truth metrics",
+                                             run.truth.visible_bone_fraction)
+
+
+def one_run(args: argparse.Namespace, planner: str, X, record_dir: Path | None) -> dict:
+    run = lab.PlannerRun(args, planner, X)
+    totals = dict.fromkeys(STAGES, 0.0)
+    _instrument(run, totals)
+    rec = None
+    if record_dir is not None:
+        rec = Recorder("bench_lab", save_path=record_dir / f"{planner}.rrd")
+        rec.log_model_static(run.sim.model)
+        rec.log_mesh(R.BONE_REGISTERED, run.model.vertices_m, run.model.faces)
+        for name in ("_record_plots", "_record_world"):
+            setattr(lab, name, _Timed(totals, "recording", getattr(lab, name)))
+    try:
+        wall = run.run(rec, f"{planner}/", world=True)
+    finally:
+        if record_dir is not None:
+            for name in ("_record_plots", "_record_world"):
+                setattr(lab, name, getattr(lab, name).fn)
+        if rec is not None:
+            t0 = time.perf_counter()
+            rec.close()
+            totals["recording"] += time.perf_counter() - t0
+            wall += time.perf_counter() - t0
+        run.sim.close()
+    summary = run.summary(wall)
+    return {"rtf": summary["real_time_factor"], "frames": run.sim.frames_rendered,
+            "stages": totals, "lost": summary["tracking_lost_frames"]}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--resolutions", default="320x240,640x480")
+    p.add_argument("--planners", default="static,paper")
+    p.add_argument("--size-duration", type=float, default=20.0,
+                   help="simulated seconds of the recording-size run (0: skip it)")
+    a = p.parse_args()
+    try:
+        os.sched_setaffinity(0, {0})
+        pinned = "pinned to CPU 0"
+    except (AttributeError, OSError):
+        pinned = "not pinned"
+    tmp = Path(tempfile.mkdtemp(prefix="bench_lab_"))
+    parser = argparse.ArgumentParser()
+    lab.add_arguments(parser)
+    print(f"regassist lab benchmark ({pinned}, MUJOCO_GL={os.environ.get('MUJOCO_GL')})")
+    for res in a.resolutions.split(","):
+        args = parser.parse_args(["--resolution", res, "--handeye", str(tmp / "handeye.json")])
+        X, _ = lab.handeye_estimate(args)  # calibrated once, outside the timing
+        print(f"\n{res} (obstacle {args.obstacle_speed:g} m/s, {args.noise} noise)")
+        print(f"  {'planner':8s} {'recording':9s} {'RTF':>6s}  " +
+              " ".join(f"{s:>13s}" for s in STAGES) + "  (ms per depth frame)")
+        for planner in a.planners.split(","):
+            for record in (False, True):
+                r = one_run(args, planner, X, tmp if record else None)
+                n = max(r["frames"], 1)
+                print(f"  {planner:8s} {'yes' if record else 'no':9s} {r['rtf']:6.2f}x  " +
+                      " ".join(f"{1e3 * r['stages'][s] / n:13.2f}" for s in STAGES))
+    print("\ntargets: >= 3x (320x240) and >= 1.5x (640x480) without recording; "
+          ">= 2.5x and >= 1.2x with")
+    if a.size_duration > 0:
+        from scenarios.cli import main as cli
+
+        rrd = tmp / "lab20.rrd"
+        argv = ["lab", "--duration", f"{a.size_duration:g}", "--save", str(rrd), "--handeye",
+                str(tmp / "handeye.json"), "--json"]
+        t0 = time.perf_counter()
+        with contextlib.redirect_stdout(io.StringIO()):
+            code = cli(argv)
+        wall = time.perf_counter() - t0
+        size_mb = rrd.stat().st_size / 1e6 if rrd.exists() else float("nan")
+        print(f"\ndefault recording of `regassist {' '.join(argv[:3])}` (640x480, static and "
+              f"paper): {size_mb:.1f} MB in {wall:.0f} s wall (exit {code}); target <= 150 MB")
+
+
+if __name__ == "__main__":
+    main()
