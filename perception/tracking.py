@@ -15,13 +15,13 @@ Each frame:
    the depth image, enough correspondences, the predicted TRE; not the visible-surface support,
    which occlusion lowers by design) plus the jump between the prediction and the result. A
    failure makes the state ``lost``: no pose is reported until a pose passes the checks again.
-   For the first ``local_reacquire_frames`` lost frames, each frame first tries the same ICP
-   and checks from the last tracked pose (held still: an obstacle passing in front hides the
-   bone, it rarely moves it). A global registration (perception.registration.register) is
-   tried every ``reacquire_every`` frames when that attempt contradicts the held pose (or is
-   not made), but only every ``hidden_reacquire_every`` frames when it merely lacks evidence
-   (too few points, or too few to pin the pose down: the bone is hidden, and a global search
-   on the same points, with stricter checks, would not do better).
+   While lost, each frame first tries the same ICP and checks from the last tracked pose (held
+   still: an obstacle passing in front hides the bone, it rarely moves it). A global
+   registration (perception.registration.register) is tried every ``reacquire_every`` frames
+   when that attempt contradicts the held pose (or there is none), but only every
+   ``hidden_reacquire_every``-th lost frame when it merely lacks evidence (too few points, or
+   too few to pin the pose down: the bone is hidden, and a global search on the same points,
+   with stricter checks, would not do better).
 
 Latency is measured per frame (``TrackResult.latency_s``).
 """
@@ -81,13 +81,13 @@ class TrackingConfig:
       free); at 0.9 mm 60 % hidden mostly reports loss, as the issue allows.
     - ``velocity_gain`` 1: the constant-velocity prediction (0.5 and 0 gave the same TRE on the
       issue's 5 mm / 2° motions).
-    - ``local_reacquire_frames`` 30 (1 s at 30 Hz): a local attempt costs one tracking step
-      (~3-5 ms) against ~0.1-0.3 s for a global registration, and passes the same checks; in
-      the lab experiment the LWR4+ hides the bone for a few frames and leaves it where it was.
-      0 turns local re-acquisition off.
-    - ``hidden_reacquire_every`` 10 (3 Hz at 30 Hz): in the lab experiment with a static
-      camera at 320×240 the LWR4+ hid the bone for 9 frames, and every one of the 9 global
-      registrations (0.25-0.55 s each) was rejected, as the local attempts were.
+    - ``local_reacquire`` on: a local attempt costs one tracking step (~3-5 ms) against
+      0.1-0.8 s for a global registration, and passes the same checks; in the lab experiment
+      the LWR4+ hides the bone for a few frames and leaves it where it was.
+    - ``hidden_reacquire_every`` 10 (3 Hz at 30 Hz, so a bone that did move while hidden is
+      still found within 0.4 s of reappearing): in the lab experiment with a static camera at
+      320×240 the LWR4+ hid the bone for 9 frames, and every one of the 9 global
+      registrations (0.25-0.8 s each) was rejected, as the local attempts were.
     """
 
     icp: str = "plane"
@@ -103,7 +103,7 @@ class TrackingConfig:
     max_tre_sigma_m: float = 0.0009
     max_points: int = 1200
     reacquire_every: int = 1
-    local_reacquire_frames: int = 30
+    local_reacquire: bool = True
     hidden_reacquire_every: int = 10
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
 
@@ -117,9 +117,6 @@ class TrackingConfig:
                      "hidden_reacquire_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"tracking {name} must be >= 1, got {getattr(self, name)}")
-        if int(self.local_reacquire_frames) < 0:
-            raise ValueError("tracking local_reacquire_frames must be >= 0, got "
-                             f"{self.local_reacquire_frames}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -273,20 +270,20 @@ class Tracker:
 
     def _reacquire(self, depth_m, k, T_wc: np.ndarray, t0: float) -> TrackResult:
         self._lost_frames += 1
-        every = self.cfg.reacquire_every
-        if self._T_wb_held is not None and self._lost_frames <= self.cfg.local_reacquire_frames:
+        due = (self._lost_frames - 1) % self.cfg.reacquire_every == 0
+        why, ver, n = "waiting to re-register", None, 0
+        if self._T_wb_held is not None and self.cfg.local_reacquire:
             T_cb, reason, n, ver, undetermined = self._step(depth_m, k, T_wc, self._T_wb_held)
             if T_cb is not None:
                 self.start(T_cb, T_wc)
                 return TrackResult(TRACKING, "", time.perf_counter() - t0, True, ver, n, T_cb)
             if undetermined:
-                every = self.cfg.hidden_reacquire_every
-                if (self._lost_frames - 1) % every:
-                    return TrackResult(LOST, f"hidden: {reason}", time.perf_counter() - t0,
-                                       False, ver, n)
-        if (self._lost_frames - 1) % every:
-            return TrackResult(LOST, "waiting to re-register", time.perf_counter() - t0, False,
-                               None, 0)
+                due = self._lost_frames % self.cfg.hidden_reacquire_every == 0
+                why = f"hidden: {reason}"
+            else:
+                why = f"not at the last pose: {reason}"
+        if not due:
+            return TrackResult(LOST, why, time.perf_counter() - t0, False, ver, n)
         res = register(depth_m, k, self.model, self.roi, T_wc, self.table,
                        self.cfg.registration)
         if not res.accepted:

@@ -181,6 +181,12 @@ def handeye_estimate(args) -> tuple[np.ndarray, dict]:
                               "handeye_error_mm": err_m * 1e3, "handeye_error_deg": err_deg}
 
 
+def prepare_sweep(args) -> None:
+    """``regassist sweep lab``: calibrate the hand-eye once (if ``--handeye`` is missing) before
+    the workers start, so they all load the same stored calibration."""
+    handeye_estimate(args)
+
+
 class PlannerRun:
     """One planner's run of the lab experiment."""
 
@@ -221,7 +227,11 @@ class PlannerRun:
         table_z = table_height_m(self.scene)
         self.table = TablePrior(height_m=table_z, height_tol_m=0.05)
         self.tracker = Tracker(self.model, self.roi, self.table)
-        self.cone = ConeWatch(ConeWatchConfig(), bone_points_m=self.model.points_m,
+        # One frame of >= min_points obstacle points is enough here: the empty cone gives 0
+        # speckle points per frame (ConeWatchConfig.min_points), and the 2-frame default costs
+        # 33 ms, 5 mm of a 0.15 m/s obstacle, of a ~0.9 s crossing (measured: 60 -> 20 ms
+        # latency, no early detection with --depth-dropout 0.05, --frame-drop 0.2, --occlude-s).
+        self.cone = ConeWatch(ConeWatchConfig(enter_frames=1), bone_points_m=self.model.points_m,
                               table_plane_world=(np.array([0.0, 0.0, 1.0]), -table_z))
         self.orbit = TargetOrbit(self._flange, _make_ik(args.ik, self.scene),
                                  q_min=self.arm.q_min, q_max=self.arm.q_max,
@@ -340,22 +350,25 @@ class PlannerRun:
 
     def _obstacle_in_cone_truth(self, target: np.ndarray, cam: np.ndarray) -> bool:
         """Is any part of the LWR4+ inside the true cone now? Each collision geom is sampled
-        along its axis and widened by its radius (conservative)."""
+        at 5 points along its axis and widened by its radius (conservative)."""
         a = cam - target
-        la = np.linalg.norm(a)
-        half = math.radians(15.0)
-        for g in self.truth.obstacle_geoms():
-            axis = g.T_world_geom[:3, 2]
+        la = float(np.linalg.norm(a))
+        geoms = self.truth.obstacle_geoms()
+        s = np.linspace(-1.0, 1.0, 5)
+        pts, radii = [], []
+        for g in geoms:
             half_len = g.size[1] if g.type in (3, 5) else 0.0  # capsule, cylinder
-            for s in np.linspace(-half_len, half_len, 5):
-                p = g.T_world_geom[:3, 3] + s * axis - target
-                lp = np.linalg.norm(p)
-                if lp >= la or lp < 1e-6:
-                    continue
-                ang = math.acos(max(-1.0, min(1.0, float(p @ a) / (lp * la))))
-                if ang - math.asin(min(1.0, g.size[0] / lp)) < half:
-                    return True
-        return False
+            pts.append(g.T_world_geom[:3, 3] + np.outer(s * half_len, g.T_world_geom[:3, 2]))
+            radii.append(np.full(5, g.size[0]))
+        p = np.concatenate(pts) - target
+        r = np.concatenate(radii)
+        lp = np.linalg.norm(p, axis=1)
+        ok = (lp < la) & (lp >= 1e-6)
+        if not ok.any():
+            return False
+        p, r, lp = p[ok], r[ok], lp[ok]
+        ang = np.arccos(np.clip(p @ a / (lp * la), -1.0, 1.0))
+        return bool(np.any(ang - np.arcsin(np.minimum(1.0, r / lp)) < math.radians(15.0)))
 
     def measure(self, frame_tick: bool) -> None:
         """Truth-side metrics for this tick (the costly ones on camera ticks only)."""
@@ -451,13 +464,14 @@ class PlannerRun:
 
 
 def _make_ik(kind: str, scene):
-    from controllers.ik import FrameFIK
+    """The frame-F IK of ``--ik``, configured as in paper-sim's robot mode. The mink variant
+    gets the iiwa's own model only: the controller does not know where the LWR4+ is (it sees
+    it in the depth image, as the paper's system did)."""
+    from controllers.ik import make_ik
 
-    if kind == "pinv":
-        return FrameFIK()
-    from controllers.ik_mink import MinkFrameFIK, build_controller_model
-
-    return MinkFrameFIK(build_controller_model(scene))
+    if kind == "mink":
+        return make_ik(kind, rest_q=scene.home_qpos)
+    return make_ik(kind)
 
 
 def _record_plots(rec, run: PlannerRun, prefix: str) -> None:

@@ -122,6 +122,20 @@ def validate_grid(runs: list[Run]) -> None:
             check(args)
 
 
+def _prepare(todo: list[Run]) -> None:
+    """Once, before any worker starts: the scenario's ``prepare_sweep(args)`` for set-up the
+    runs share (the lab's stored hand-eye calibration, which parallel workers would otherwise
+    each compute and write at the same time)."""
+    if not todo:
+        return
+    from scenarios.cli import build_parser
+
+    args = build_parser().parse_args(todo[0].argv)
+    prepare = getattr(args._module, "prepare_sweep", None)
+    if prepare is not None:
+        prepare(args)
+
+
 def _flatten(summary: dict) -> list[dict]:
     """One row per result: a summary with a list of per-planner 'runs' or per-case 'cases'
     becomes one row each, with the run-level scalars repeated."""
@@ -328,6 +342,7 @@ def run(args: argparse.Namespace) -> dict:
     (out / "grid.json").write_text(json.dumps(
         {"scenario": args.target, "runs": [{"run_id": r.run_id, "argv": r.argv} for r in runs]},
         indent=1))
+    _prepare(todo)
     progress = Progress(len(runs), len(runs) - len(todo))
     t0 = time.perf_counter()
     interrupted = False

@@ -38,6 +38,24 @@ def test_short_lab_run_writes_summary_figure_and_recording(tmp_path):
     assert any(p.startswith("plots/static") for p in s)
 
 
+@pytest.mark.slow
+def test_lab_escapes_with_the_mink_ik_too(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "scenarios", "lab", "--resolution", "320x240", "--obstacle-speed",
+         "0.4", "--planners", "static,paper", "--ik", "mink", "--duration", "3.0",
+         "--handeye", str(tmp_path / "he.json"), "--calibration-poses", "6",
+         "--save", str(tmp_path / "mink.rrd"), "--json"],
+        capture_output=True, text=True, cwd=tmp_path, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["ik"] == "mink"
+    runs = {r["planner"]: r for r in summary["runs"]}
+    for r in runs.values():
+        assert r["arm_contacts"] == 0 and r["joint_limit_violations"] == 0
+        assert r["registration_error_mm_median"] < 2.0
+    assert runs["paper"]["angle_min_deg"] > runs["static"]["angle_min_deg"] + 1.0
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [

@@ -104,3 +104,17 @@ def test_ray_backend_on_a_local_instance(tmp_path, capsys, monkeypatch):
     summary = json.loads(capsys.readouterr().out)
     assert summary["runs_failed"] == 0 and summary["backend"] == "ray"
     assert len(_rows(out / "results.csv")) == 2
+
+
+def test_lab_sweep_calibrates_the_hand_eye_once_before_the_workers(monkeypatch, tmp_path):
+    import scenarios.lab as lab
+    from scenarios.sweep import _prepare, build_grid
+
+    calls = []
+    monkeypatch.setattr(lab, "handeye_estimate", lambda args: calls.append(args.handeye))
+    runs = build_grid("lab", [("--seed", ["0", "1", "2"])],
+                      ["--handeye", str(tmp_path / "he.json")])
+    _prepare(runs)
+    assert calls == [tmp_path / "he.json"]
+    _prepare(build_grid("scene", [("--seed", ["0", "1"])], []))  # no such step: nothing runs
+    assert len(calls) == 1

@@ -84,30 +84,30 @@ def test_reports_loss_when_hidden_and_reacquires(lab):
     assert lab.update(trk).tracking
     lab.placer.remove()
     reasons = []
-    for _ in range(4):  # hidden: lost, and the automatic re-registration is rejected
+    for _ in range(12):  # hidden: lost, and the automatic re-registration is rejected
         r = lab.update(trk)
         assert r.state == "lost" and r.pose is None and not r.tracking
         assert trk.state == "lost"
         with pytest.raises(RejectedPoseError, match=r"^tracking is lost \("):
             _ = r.T_cam_bone
         reasons.append(r.reason)
-    # the frame that loses it; the first lost frame also registers globally; then, while the
-    # local attempts find too few points, only every hidden_reacquire_every-th frame does
+    # the frame that loses it; then, while the attempts at the last pose find too few points,
+    # only every hidden_reacquire_every-th (10th) lost frame registers globally
     assert reasons[0].startswith("only ") and reasons[0].endswith("where the bone should be")
-    assert reasons[1].startswith("re-registration rejected: only ")
-    assert all(x.startswith("hidden: only ") for x in reasons[2:]), reasons
+    assert reasons[10].startswith("re-registration rejected: only "), reasons
+    del reasons[10]
+    assert all(x.startswith("hidden: only ") for x in reasons[1:]), reasons
     lab.placer.place(0.01, 0.0, 30, 0, 0)  # back in view
     r = lab.update(trk)
     assert r.tracking and r.reacquired and lab.tre(r) < 1e-3
 
 
-@pytest.mark.parametrize("local_frames, global_calls", [(30, 0), (0, 1)])
+@pytest.mark.parametrize("local, global_calls", [(True, 0), (False, 1)])
 def test_reacquires_from_the_last_pose_before_registering_globally(lab, monkeypatch,
-                                                                   local_frames, global_calls):
+                                                                   local, global_calls):
     import perception.tracking as tracking
 
-    trk = Tracker(lab.model, lab.roi, lab.table,
-                  TrackingConfig(local_reacquire_frames=local_frames))
+    trk = Tracker(lab.model, lab.roi, lab.table, TrackingConfig(local_reacquire=local))
     lab.placer.place(0.0, 0.01, 15, 0, 0)
     assert lab.update(trk).tracking
     c = lab.truth.target_world_m
@@ -174,8 +174,5 @@ def test_result_invariants_and_config_validation():
         TrackingConfig(max_jump_m=-1)
     with pytest.raises(ValueError, match=r"^tracking reacquire_every must be >= 1, got 0$"):
         TrackingConfig(reacquire_every=0)
-    with pytest.raises(ValueError,
-                       match=r"^tracking local_reacquire_frames must be >= 0, got -1$"):
-        TrackingConfig(local_reacquire_frames=-1)
     with pytest.raises(ValueError, match=r"^tracking hidden_reacquire_every must be >= 1, got 0$"):
         TrackingConfig(hidden_reacquire_every=0)
