@@ -1,7 +1,16 @@
 """Speed-up of ``regassist sweep --jobs 2`` over ``--jobs 1`` on the same grid (issue 6 target:
 >= 1.8x on 2 cores), measured in one run.
 
-    python benchmarks/sweep.py [--scenario scene] [--runs 4]
+    python benchmarks/sweep.py [--scenario lab] [--speeds 0.1,0.2,0.3,0.4] [--seeds 2]
+                               [--duration S]
+
+The default grid is the paper's Figure 5 sweep at 320x240: the lab at four obstacle speeds,
+each with its default planners (static and paper) and duration, times ``--seeds`` seeds
+(8 runs). ``--scenario scene`` sweeps seeds of ``regassist scene`` (8 s each) instead. Each
+sweep runs as a subprocess, so start-up, worker spawning and imports are all inside the timing.
+The lab's hand-eye calibration is made once beforehand and shared, as ``regassist sweep lab``
+does. The two sweeps alternate ``--repeat`` times (2) and the speed-up is the ratio of the
+fastest of each: on this shared machine single sweeps of the same grid varied by 10-20 %.
 """
 
 from __future__ import annotations
@@ -14,11 +23,9 @@ import time
 from pathlib import Path
 
 
-def timed_sweep(out: Path, jobs: int, scenario: str, runs: int, duration_s: float) -> float:
-    seeds = ",".join(str(i) for i in range(runs))
-    cmd = [sys.executable, "-m", "scenarios", "sweep", scenario, "--out", str(out), "--seeds",
-           seeds, "--jobs", str(jobs), "--json", "--", "--duration", str(duration_s),
-           "--resolution", "320x240"]
+def timed_sweep(out: Path, jobs: int, scenario: str, grid: list[str], extra: list[str]) -> float:
+    cmd = [sys.executable, "-m", "scenarios", "sweep", scenario, "--out", str(out), *grid,
+           "--jobs", str(jobs), "--json", "--", "--resolution", "320x240", *extra]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True)
     return time.perf_counter() - t0
@@ -26,15 +33,39 @@ def timed_sweep(out: Path, jobs: int, scenario: str, runs: int, duration_s: floa
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--scenario", default="scene")
-    p.add_argument("--runs", type=int, default=4)
-    p.add_argument("--duration", type=float, default=8.0, help="simulated s per run")
+    p.add_argument("--scenario", default="lab")
+    p.add_argument("--speeds", default="0.1,0.2,0.3,0.4", help="obstacle speeds (lab) [m/s]")
+    p.add_argument("--seeds", type=int, default=2, help="seeds per speed")
+    p.add_argument("--repeat", type=int, default=2, help="times each sweep is timed")
+    p.add_argument("--duration", type=float, default=None,
+                   help="simulated s per run (default: the scenario's; scene: 8)")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        t1 = timed_sweep(Path(tmp) / "j1", 1, args.scenario, args.runs, args.duration)
-        t2 = timed_sweep(Path(tmp) / "j2", 2, args.scenario, args.runs, args.duration)
-    print(f"sweep of {args.runs} '{args.scenario}' runs: --jobs 1 {t1:.1f} s, --jobs 2 {t2:.1f} s,"
-          f" speed-up {t1 / t2:.2f}x (target >= 1.8x)")
+        extra = []
+        duration = args.duration or (8.0 if args.scenario == "scene" else None)
+        if duration:
+            extra += ["--duration", str(duration)]
+        if args.scenario == "lab":
+            he = Path(tmp) / "handeye.json"
+            extra += ["--handeye", str(he)]
+            subprocess.run([sys.executable, "-m", "scenarios", "calibrate", "--out", str(he),
+                            "--save", str(Path(tmp) / "calibrate.rrd"), "--json"],
+                           check=True, capture_output=True)
+        grid = ["--seeds", ",".join(str(i) for i in range(args.seeds))]
+        runs = args.seeds
+        if args.scenario == "lab":
+            grid += ["--obstacle-speeds", args.speeds]
+            runs *= len(args.speeds.split(","))
+        times: dict[int, list[float]] = {1: [], 2: []}
+        for k in range(args.repeat):
+            for jobs in (1, 2):
+                times[jobs].append(timed_sweep(Path(tmp) / f"j{jobs}_{k}", jobs, args.scenario,
+                                               grid, extra))
+    t1, t2 = min(times[1]), min(times[2])
+    fmt = lambda ts: ", ".join(f"{t:.1f}" for t in ts)  # noqa: E731
+    print(f"sweep of {runs} '{args.scenario}' runs at 320x240: --jobs 1 {fmt(times[1])} s, "
+          f"--jobs 2 {fmt(times[2])} s; speed-up (fastest of each) {t1 / t2:.2f}x "
+          f"(target >= 1.8x)")
 
 
 if __name__ == "__main__":

@@ -23,7 +23,9 @@ import io
 import json
 import math
 import os
+import queue
 import sys
+import threading
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -42,7 +44,7 @@ AXES = {
     "seeds": "--seed",
 }
 SWEEPABLE = ("lab", "paper-sim", "scene", "handguide", "register")
-RESULT_FIELDS = ("run_id", "status", "error", "run_wall_time_s")
+RESULT_FIELDS = ("run_id", "status", "error", "run_wall_time_s", "run_pid")
 
 
 def parse_values(text: str, name: str) -> list[str]:
@@ -169,14 +171,14 @@ def run_one(argv: list[str], run_dir: str) -> dict:
         summary = ns._module.run(ns)
         (run_dir_p / "summary.json").write_text(json.dumps(summary, default=str))
         return {"status": "ok", "summary": summary, "error": "",
-                "wall_time_s": time.perf_counter() - t0}
+                "wall_time_s": time.perf_counter() - t0, "pid": os.getpid()}
     except BaseException as err:  # noqa: BLE001 - a failed run must not stop the sweep
         if isinstance(err, KeyboardInterrupt):
             raise
         msg = f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
         (run_dir_p / "error.txt").write_text(traceback.format_exc())
         return {"status": "failed", "summary": {}, "error": msg,
-                "wall_time_s": time.perf_counter() - t0}
+                "wall_time_s": time.perf_counter() - t0, "pid": os.getpid()}
 
 
 class ResultsTable:
@@ -342,15 +344,19 @@ def run(args: argparse.Namespace) -> dict:
     (out / "grid.json").write_text(json.dumps(
         {"scenario": args.target, "runs": [{"run_id": r.run_id, "argv": r.argv} for r in runs]},
         indent=1))
-    _prepare(todo)
+    pool, n_workers = None, min(args.jobs - 1, len(todo) - 1)
+    if args.backend == "local" and n_workers > 0:
+        pool = _start_workers(n_workers)  # beside this process; they warm up during _prepare
     progress = Progress(len(runs), len(runs) - len(todo))
     t0 = time.perf_counter()
     interrupted = False
     try:
-        for r, result in _execute(todo, out, args):
+        _prepare(todo)
+        for r, result in _execute(todo, out, args, pool, n_workers):
             params = {o.lstrip("-"): v for o, v in r.params}
             base = {"run_id": r.run_id, "status": result["status"], "error": result["error"],
-                    "run_wall_time_s": round(result["wall_time_s"], 3), **params}
+                    "run_wall_time_s": round(result["wall_time_s"], 3),
+                    "run_pid": result.get("pid"), **params}
             rows = [{**base, **row} for row in _flatten(result["summary"])] or [base]
             table.add(rows)
             progress.update(result["status"] != "ok")
@@ -358,6 +364,8 @@ def run(args: argparse.Namespace) -> dict:
         interrupted = True
     finally:
         progress.close()
+        if pool is not None:
+            pool.shutdown(wait=not interrupted, cancel_futures=True)
     parquet = table.write_parquet()
     failed = sorted({r["run_id"] for r in table.rows if r.get("status") != "ok"})
     figure = None
@@ -377,30 +385,80 @@ def run(args: argparse.Namespace) -> dict:
     return summary
 
 
-def _execute(todo: list[Run], out: Path, args: argparse.Namespace):
-    """Yield (run, result) as runs finish, from local workers or Ray."""
+def _warm_up() -> None:
+    """Worker initializer: the imports every run needs, done while the parent prepares. Never
+    raises: a broken set-up shows up in the first run's own error instead."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    with contextlib.suppress(Exception):
+        import sim  # noqa: F401  (GL backend first)
+        from scenarios.cli import build_parser
+        from sim._open3d import o3d
+
+        build_parser()  # imports every scenario module
+        o3d()
+
+
+def _start_workers(n: int) -> ProcessPoolExecutor:
+    """``n`` spawned workers (fresh interpreters: no inherited GL contexts or threads), started
+    now so that their start-up overlaps the parent's preparation."""
+    pool = ProcessPoolExecutor(max_workers=n, mp_context=get_context("spawn"),
+                               initializer=_warm_up)
+    for _ in range(n):
+        pool.submit(int)  # a no-op each: workers are spawned on submit
+    return pool
+
+
+def _execute(todo: list[Run], out: Path, args: argparse.Namespace,
+             pool: ProcessPoolExecutor | None = None, n_workers: int = 0):
+    """Yield (run, result) as runs finish: in this process (``--jobs 1``), from this process
+    and the local worker ``pool`` together, or from Ray."""
     if not todo:
         return
     if args.backend == "ray":
         yield from _execute_ray(todo, out, args)
         return
-    if args.jobs == 1:
+    if pool is None:
         for r in todo:
             yield r, run_one(r.argv, str(out / "runs" / r.run_id))
         return
-    ctx = get_context("spawn")  # fresh interpreters: no inherited GL contexts or threads
-    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx) as pool:
-        pending = {pool.submit(run_one, r.argv, str(out / "runs" / r.run_id)): r for r in todo}
-        try:
-            while pending:
-                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    yield pending.pop(fut), fut.result()
-        except KeyboardInterrupt:
-            for fut in pending:
-                fut.cancel()
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
+    yield from _execute_local(todo, out, pool, n_workers)
+
+
+def _execute_local(todo: list[Run], out: Path, pool: ProcessPoolExecutor, n_workers: int):
+    """``--jobs N``: N − 1 spawned workers and this process (on a thread) each take the next
+    run when they are free. This process needs no start-up of its own, so its lane begins
+    while the workers are still importing (measured: ~2 s per spawned worker, a quarter of a
+    320x240 lab run)."""
+    order = list(reversed(todo))  # pop() from the end: grid order
+    futures: dict = {}
+    lane: queue.Queue = queue.Queue()
+    lane_busy = False
+
+    def run_here(r: Run) -> None:
+        lane.put((r, run_one(r.argv, str(out / "runs" / r.run_id))))
+
+    try:
+        while order or futures or lane_busy:
+            while order and len(futures) < n_workers:
+                r = order.pop()
+                futures[pool.submit(run_one, r.argv, str(out / "runs" / r.run_id))] = r
+            if order and not lane_busy:
+                threading.Thread(target=run_here, args=(order.pop(),), daemon=True).start()
+                lane_busy = True
+            if futures:
+                done, _ = wait(futures, timeout=0.1, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    yield futures.pop(fut), fut.result()
+            try:
+                item = lane.get(timeout=0.0 if futures else 0.1)
+            except queue.Empty:
+                continue
+            lane_busy = False
+            yield item
+    except KeyboardInterrupt:
+        for fut in futures:
+            fut.cancel()
+        raise
 
 
 def _execute_ray(todo: list[Run], out: Path, args: argparse.Namespace):

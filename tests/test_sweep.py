@@ -68,6 +68,7 @@ def test_sweep_records_failures_resumes_and_runs_in_parallel(tmp_path, capsys, m
     assert summary["runs_total"] == 4 and summary["runs_failed"] == 2
     rows = _rows(out / "results.csv")
     assert sorted(r["status"] for r in rows) == ["failed", "failed", "ok", "ok"]
+    assert len({r["run_pid"] for r in rows}) == 2  # this process and one spawned worker
     failed = [r for r in rows if r["status"] == "failed"]
     assert all("obstacle speed 5.0 m/s is outside the allowed" in r["error"] for r in failed)
     ok = [r for r in rows if r["status"] == "ok"]
@@ -118,3 +119,36 @@ def test_lab_sweep_calibrates_the_hand_eye_once_before_the_workers(monkeypatch, 
     assert calls == [tmp_path / "he.json"]
     _prepare(build_grid("scene", [("--seed", ["0", "1"])], []))  # no such step: nothing runs
     assert len(calls) == 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_ctrl_c_keeps_finished_rows_and_the_sweep_resumes(tmp_path, jobs):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "sweep"
+    argv = [sys.executable, "-m", "scenarios", "sweep", "scene", "--out", str(out), "--seeds",
+            "0:5:1", "--jobs", jobs, "--json", "--", "--duration", "1.0", "--resolution",
+            "320x240"]
+    proc = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    csv_path = out / "results.csv"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:
+        if csv_path.exists() and len(_rows(csv_path)) >= 1:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    done = _rows(csv_path)
+    assert 1 <= len(done) < 6 and all(r["status"] == "ok" for r in done)
+    finished = subprocess.run(argv, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert finished.returncode == 0, finished.stderr
+    summary = json.loads(finished.stdout)
+    assert summary["runs_skipped"] == len(done)
+    assert sorted(r["seed"] for r in _rows(csv_path)) == [str(i) for i in range(6)]
