@@ -249,6 +249,7 @@ class PlannerRun:
         self.duration = args.duration or (self.motion.start_delay_s + self.motion.travel_s + 1.5)
         self.sim.add_agent(LineFollower(self.sim, self.motion, self.duration))
         self.series = Series()
+        self.logged = _Logged()
         self.target_est: np.ndarray | None = None
         self.T_cb: np.ndarray | None = None
         self.lost_frames = 0
@@ -483,22 +484,46 @@ def _record_plots(rec, run: PlannerRun, prefix: str) -> None:
     rec.log_scalars(run.sim.time_s, **{k: v for k, v in values.items() if math.isfinite(v)})
 
 
+@dataclass
+class _Logged:
+    """What the recording shows now, so that unchanged overlays are not logged again (Rerun
+    keeps showing an entity's latest value): measured, re-logging the cone, line of sight and
+    clears at 30 Hz was a third of the recording's cost."""
+
+    sight_m: np.ndarray | None = None  # (target, camera) of the drawn cone and line of sight
+    T_bone: np.ndarray | None = None
+    obstacle: bool = False
+    escape: bool = False
+
+
+_SIGHT_TOL_M = 0.5e-3  # redraw the cone once its apex or the camera moved this far [m]
+_BONE_TOL_M = 0.1e-3  # relog the registered model once it moved this far [m] (or 0.01 deg)
+
+
 def _record_world(rec, stream, run: PlannerRun, frame) -> None:
+    from perception.transforms import pose_error
     from scenarios import recording as R
 
     t = run.sim.time_s
-    tr = run.truth
+    tr, shown = run.truth, run.logged
     rec.log_body_poses(run.sim.model, run.sim.data, t)
     stream.maybe_log(t, tr.T_world_cam, frame)
     target, cam = tr.target_world_m, tr.T_world_cam[:3, 3]
-    rec.log_line_strips(R.LINE_OF_SIGHT, [np.stack([target, cam])], colors=[[80, 200, 255]],
-                        sim_time_s=t)
-    rec.log_line_strips(R.CONE, _cone_rays(target, cam, 15.0), colors=[[255, 220, 80]],
-                        sim_time_s=t)
+    sight = np.stack([target, cam])
+    if shown.sight_m is None or np.abs(sight - shown.sight_m).max() > _SIGHT_TOL_M:
+        rec.log_line_strips(R.LINE_OF_SIGHT, [sight], colors=[[80, 200, 255]], sim_time_s=t)
+        rec.log_line_strips(R.CONE, _cone_rays(target, cam, 15.0), colors=[[255, 220, 80]],
+                            sim_time_s=t)
+        shown.sight_m = sight
     if run.T_cb is not None:
         q = run.sim.joint_positions("iiwa")
         T = run.arm.flange(q).T_base_flange @ run.X @ run.T_cb
-        rec.log_transform(R.BONE_REGISTERED, T, sim_time_s=t)
+        moved = shown.T_bone is None or any(
+            e > tol for e, tol in zip(pose_error(T, shown.T_bone), (_BONE_TOL_M, 0.01),
+                                      strict=True))
+        if moved:
+            rec.log_transform(R.BONE_REGISTERED, T, sim_time_s=t)
+            shown.T_bone = T
     obs = run.last_obs
     if obs is not None and obs.present and obs.position_m is not None:
         rec.log_points(R.OBSTACLE_POINT, obs.position_m[None], colors=[[255, 60, 60]],
@@ -506,14 +531,18 @@ def _record_world(rec, stream, run: PlannerRun, frame) -> None:
         if obs.velocity_mps is not None:
             rec.log_arrows(R.OBSTACLE_VELOCITY, obs.position_m[None],
                            obs.velocity_mps[None] * 0.5, sim_time_s=t)
-    else:
+        shown.obstacle = True
+    elif shown.obstacle:
         rec.clear(R.OBSTACLE_POINT, t)
         rec.clear(R.OBSTACLE_VELOCITY, t)
+        shown.obstacle = False
     if np.any(run.last_cmd):
         rec.log_arrows(R.ESCAPE_COMMAND, cam[None], np.cross(run.last_cmd, cam - target)[None],
                        colors=[[120, 255, 120]], sim_time_s=t)
-    else:
+        shown.escape = True
+    elif shown.escape:
         rec.clear(R.ESCAPE_COMMAND, t)
+        shown.escape = False
 
 
 def _cone_rays(target: np.ndarray, cam: np.ndarray, half_deg: float, n: int = 12) -> list:

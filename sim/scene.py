@@ -156,10 +156,11 @@ def _bone_parts(cfg: BoneConfig) -> list[tuple[str, TriMesh]]:
 # Triangles of the bone mesh the scene renders. At 1.0-1.2 m the bone covers ~700 pixels at
 # 320x240 (~2800 at 640x480), so a 26k-triangle femur is mostly sub-pixel, and under Mesa's
 # software rasterizer the knee's 47k triangles were half of every depth render (6.6 -> 3.4 ms at
-# 320x240, measured). Quadric decimation to this budget moves the phantom's surface by 0.03 mm
-# median, 0.1 mm at the 99th percentile, 0.13 mm at most (measured; tests/test_scene.py checks
-# it), far below the sensor's ~2 mm noise at 1.1 m.
-RENDER_TRIANGLES_PER_PART = 6000
+# 320x240, measured). Quadric decimation to this budget moves the phantom's surface by 0.06 mm
+# median, 0.19 mm at the 99th percentile, 0.27 mm at most (measured on the femur, the tibia
+# less; tests/test_scene.py checks it), far below the sensor's ~3 mm noise at 1.1 m. 6000 per
+# part gave 0.03 / 0.09 / 0.13 mm and cost 0.4 ms more per 320x240 frame (measured).
+RENDER_TRIANGLES_PER_PART = 3000
 
 
 @functools.lru_cache(maxsize=16)

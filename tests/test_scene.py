@@ -329,7 +329,7 @@ def test_frustum_culling_leaves_the_depth_image_unchanged(lab):
     sim.close()
 
 
-def test_render_mesh_decimation_stays_within_0_1_mm_of_the_bone():
+def test_render_mesh_decimation_stays_within_0_3_mm_of_the_bone():
     from sim._open3d import o3d
     from sim.meshes import load_mesh
     from sim.scene import PHANTOM_PARTS, RENDER_TRIANGLES_PER_PART, render_mesh
@@ -343,8 +343,8 @@ def test_render_mesh_decimation_stays_within_0_1_mm_of_the_bone():
         scene.add_triangles(open3d.core.Tensor(coarse.vertices_m.astype(np.float32)),
                             open3d.core.Tensor(coarse.faces.astype(np.uint32)))
         d = scene.compute_distance(open3d.core.Tensor(full.vertices_m.astype(np.float32))).numpy()
-        assert np.percentile(d, 99) < 1e-4, (path, np.percentile(d, 99))
-        assert d.max() < 2.5e-4, (path, d.max())
+        assert np.percentile(d, 99) < 2e-4, (path, np.percentile(d, 99))
+        assert d.max() < 3e-4, (path, d.max())
 
 
 def test_arm_contacts_name_the_bodies_of_a_robot_touching_something_else(lab):
