@@ -224,12 +224,14 @@ def compose(cfg: SceneConfig) -> tuple[mjcf.RootElement, TriMesh, np.ndarray, np
     root.visual.map.znear = 0.025
     root.visual.map.zfar = 4.0
     # Spheres/capsules are drawn tessellated: facets sit up to r (1 - cos(pi/slices)) inside the
-    # true surface. 32/16 puts them <= 0.34 mm inside the arms' 70 mm capsules and <= 0.2 mm
-    # inside the LWR4+ tool, below the sensor noise; the default 28 gives 3 mm on a 0.15 m
-    # sphere. Measured at 320x240 (llvmpipe, one core): 48/24 cost 2-3 ms more per depth frame,
-    # 128/64 cost 38 ms at 640x480.
+    # true surface around the axis and r (1 - cos(pi/(2 stacks))) along it. 32 slices / 12
+    # stacks put them <= 0.34 / 0.6 mm inside the arms' 70 mm capsules and <= 0.2 / 0.35 mm
+    # inside the LWR4+ tool ball, below the sensor's 1.6-3 mm noise at 0.85-1.1 m; the default
+    # 28 gives 3 mm on a 0.15 m sphere. Measured at 320x240 (llvmpipe, one core, LWR4+ in view):
+    # 48/24 cost 2-3 ms more per depth frame than 32/16, 32/12 0.35-0.5 ms less; 128/64 cost
+    # 38 ms at 640x480.
     root.visual.quality.numslices = 32
-    root.visual.quality.numstacks = 16
+    root.visual.quality.numstacks = 12
     # No multisampling: a depth sensor does not blend foreground and background at edges, and
     # resolving 4x MSAA depth cost ~35 ms per 640x480 frame with Mesa's software renderer.
     root.visual.quality.offsamples = 0
