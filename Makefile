@@ -34,6 +34,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/realtime.py
+	$(BIN)/python benchmarks/lab.py
 
 clean:
 	rm -rf out .pytest_cache
