@@ -23,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+from _pin import pin_to_cpu0  # noqa: E402
 
 import sim  # noqa: E402,F401  (selects the GL backend first)
 from controllers.admittance import DEFAULT_ADMITTANCE, AdmittanceConfig  # noqa: E402
@@ -34,14 +35,6 @@ from sim.simulation import SimConfig, Simulation  # noqa: E402
 
 PROXIMAL = (0.016, 0.016, 0.029, 0.029)  # 1/tau_max shape of joints 1-4, scale 1 [rad/(N*m*s)]
 WRIST = (0.047, 0.128, 0.128)  # 1/tau_max shape of joints 5-7, scale 1
-
-
-def pin_one_core() -> None:
-    if hasattr(os, "sched_setaffinity"):
-        try:
-            os.sched_setaffinity(0, {0})
-        except OSError:
-            pass
 
 
 def cost(repeats: int) -> dict:
@@ -102,7 +95,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=20, help="passes over the recorded inputs")
     ap.add_argument("--seeds", default="0,1,2,3", help="seeds of the tuning runs")
     args = ap.parse_args()
-    pin_one_core()
+    pin_to_cpu0()
     if args.tuning:
         tuning([int(x) for x in args.seeds.split(",")])
         return

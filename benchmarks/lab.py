@@ -32,6 +32,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _pin import pin_to_cpu0  # noqa: E402
+
 import sim  # noqa: E402,F401  (selects the GL backend first)
 from scenarios import lab  # noqa: E402
 from scenarios import recording as R  # noqa: E402
@@ -100,11 +102,7 @@ def main() -> None:
     p.add_argument("--size-duration", type=float, default=20.0,
                    help="simulated seconds of the recording-size run (0: skip it)")
     a = p.parse_args()
-    try:
-        os.sched_setaffinity(0, {0})
-        pinned = "pinned to CPU 0"
-    except (AttributeError, OSError):
-        pinned = "not pinned"
+    pinned = pin_to_cpu0()
     tmp = Path(tempfile.mkdtemp(prefix="bench_lab_"))
     parser = argparse.ArgumentParser()
     lab.add_arguments(parser)

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import statistics
 import sys
 import time
@@ -31,6 +30,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
+from _pin import pin_to_cpu0  # noqa: E402
 
 import sim  # noqa: E402,F401  (selects the GL backend before anything imports mujoco)
 from controllers.camera_motion import TargetOrbit  # noqa: E402
@@ -243,10 +243,7 @@ def main() -> None:
     p.add_argument("--resolution", type=parse_resolution, default=(640, 480),
                    help="depth mode for --robot")
     args = p.parse_args()
-    try:
-        os.sched_setaffinity(0, {0})
-    except (AttributeError, OSError):
-        pass
+    pin_to_cpu0()
 
     k = bench_kinematic(args.repeat)
     print(f"kinematic study, default grid (36 cases): best {min(k):.3f} s, "

@@ -22,6 +22,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _pin import pin_to_cpu0  # noqa: E402
+
 import sim  # noqa: E402,F401  (selects the GL backend first)
 from scenarios.recording import Recorder  # noqa: E402
 from sim.camera import parse_resolution  # noqa: E402
@@ -99,11 +101,7 @@ def main() -> None:
     p.add_argument("--duration", type=float, default=5.0, help="simulated seconds per set-up")
     p.add_argument("--resolutions", default="320x240,640x480")
     args = p.parse_args()
-    try:
-        os.sched_setaffinity(0, {0})
-        pinned = "pinned to CPU 0"
-    except (AttributeError, OSError):
-        pinned = "not pinned"
+    pinned = pin_to_cpu0()
     print(f"regassist real-time benchmark ({pinned}, {args.duration:g} s simulated per set-up, "
           f"MUJOCO_GL={os.environ.get('MUJOCO_GL')})")
     for res_text in args.resolutions.split(","):
