@@ -42,6 +42,8 @@ class GroundTruth:
             .startswith(LWR4_PREFIX + "/")
             and m.geom_contype[g] + m.geom_conaffinity[g] > 0
         ]
+        self._lwr_geom_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}"
+                                for g in self._lwr_geoms]
         self._ee_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{LWR4_PREFIX}/ee")
         # Per geom: the body's name, the first component of it (the attached model: "iiwa14",
         # "lwr4", "table", ... or the body itself) as an integer label, and whether it is a robot.
@@ -100,10 +102,9 @@ class GroundTruth:
         """The obstacle arm's collision geometry, posed in world."""
         m, d = self._sim.model, self._sim.data
         return [
-            GeomState(g, mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}",
-                      int(m.geom_type[g]), m.geom_size[g].copy(),
+            GeomState(g, name, int(m.geom_type[g]), m.geom_size[g].copy(),
                       _T(d.geom_xpos[g], d.geom_xmat[g]))
-            for g in self._lwr_geoms
+            for g, name in zip(self._lwr_geoms, self._lwr_geom_names, strict=True)
         ]
 
     def segmentation(self) -> np.ndarray:
