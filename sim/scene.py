@@ -21,6 +21,7 @@ from dm_control import mjcf
 from scipy.spatial.transform import Rotation
 
 from sim.meshes import TriMesh, load_mesh, write_stl
+from sim.render_proxies import replace_visual_primitives
 from sim.robots import ASSETS_DIR, IIWA14, LWR4, ArmSpec
 
 IIWA_PREFIX = "iiwa14"
@@ -67,6 +68,7 @@ class SceneConfig:
     bone_offset_m: tuple[float, float] = (0.0, 0.0)  # (x, y) on the table top from its centre
     bone: BoneConfig = field(default_factory=BoneConfig)
     with_lwr4: bool = True
+    lwr4_render_proxies: bool = True  # draw the LWR4+'s visual primitives as meshes (see below)
     lwr4_base_xyz_m: tuple[float, float, float] = (1.75, 0.0, -0.30)
     lwr4_base_yaw_deg: float = 180.0  # facing the iiwa across the table
     obstacle_sphere_radius_m: float = 0.0  # > 0 adds a mocap sphere (paper-sim robot mode)
@@ -279,6 +281,11 @@ def compose(cfg: SceneConfig) -> tuple[mjcf.RootElement, TriMesh, np.ndarray, np
 
     if cfg.with_lwr4:
         lwr = mjcf.from_path(str(LWR4.asset_path))
+        if cfg.lwr4_render_proxies:
+            # The obstacle arm is what the camera sees: its capsules and cylinders as meshes of
+            # the same shape with ~half the triangles (sim/render_proxies.py; depth within
+            # 0.5 mm of the primitives', tested).
+            replace_visual_primitives(lwr)
         wb.add("geom", name="lwr4_cart", type="box", size=[0.15, 0.15, (lwr4_base[2]
                - floor_z) / 2], pos=[lwr4_base[0], lwr4_base[1],
                (lwr4_base[2] + floor_z) / 2], rgba=[0.55, 0.57, 0.6, 1])

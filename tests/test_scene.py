@@ -358,3 +358,39 @@ def test_arm_contacts_name_the_bodies_of_a_robot_touching_something_else(lab):
     pairs = truth.arm_contacts()
     assert pairs and all({a.split("/")[0], b.split("/")[0]} & {"lwr4"} for a, b in pairs)
     assert any("bone" in a + b or "knee" in a + b for a, b in pairs), pairs
+
+
+def test_lwr4_render_proxies_draw_the_same_depth_as_its_primitives():
+    from sim.render_proxies import capsule_mesh, cylinder_mesh
+
+    v, f = capsule_mesh(0.06, 0.05)
+    assert len(f) == 768 and np.allclose(np.linalg.norm(v[:, :2], axis=1)[
+        np.abs(v[:, 2]) <= 0.05], 0.06)
+    # outward winding: the signed volume is the capsule's, less its facets
+    vol = np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])).sum() / 6
+    exact = math.pi * 0.06**2 * 0.1 + 4 / 3 * math.pi * 0.06**3
+    assert 0.97 * exact < vol < exact
+    assert len(cylinder_mesh(0.06, 0.05)[1]) == 128
+    images = {}
+    for proxies in (True, False):
+        scene = build_scene(SceneConfig(offscreen_size=(320, 240), lwr4_render_proxies=proxies))
+        sim = Simulation(scene, SimConfig(resolution=(320, 240)))
+        truth = GroundTruth(sim)
+        start, end = crossing_line(truth.target_world_m, truth.T_world_cam[:3, 3], 0.25)
+        sim.add_agent(LineFollower(sim, LineMotion(tuple(start), tuple(end), 0.4,
+                                                   start_delay_s=0.0), 3.0))
+        frames = []
+        for _ in range(4):  # the LWR4+ on its way through the view
+            for _ in range(30):
+                sim.step()
+            frames.append(sim.camera.render_clean(sim.data).copy())
+        images[proxies] = np.stack(frames)
+        assert (sim.model.geom_type == mujoco.mjtGeom.mjGEOM_MESH).sum() == 2 + 12 * proxies
+        sim.close()
+    a, b = images[True], images[False]
+    assert (np.abs(a[0] - a[-1]) > 0.01).sum() > 500  # the LWR4+ moved through the view
+    both = (a > 0) & (b > 0)
+    assert np.array_equal(a > 0, b > 0) or np.mean((a > 0) != (b > 0)) < 1e-3
+    diff = np.abs(a - b)[both]
+    assert np.percentile(diff, 99.9) < 5e-4 and diff.max() < 2e-3, (np.percentile(diff, 99.9),
+                                                                    diff.max())
