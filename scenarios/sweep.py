@@ -346,6 +346,11 @@ def run(args: argparse.Namespace) -> dict:
         indent=1))
     pool, n_workers = None, min(args.jobs - 1, len(todo) - 1)
     if args.backend == "local" and n_workers > 0:
+        # One lane per core: Mesa's llvmpipe would start a rasterizer thread per CPU in every
+        # lane, and they contend; without them a 320x240 lab run in a 2-lane sweep was 7 %
+        # faster (measured: 56.0 against 60.3 s for the same 8 runs). Set before any GL
+        # context exists in this process; the spawned workers inherit it.
+        os.environ.setdefault("LP_NUM_THREADS", "0")
         pool = _start_workers(n_workers)  # beside this process; they warm up during _prepare
     progress = Progress(len(runs), len(runs) - len(todo))
     t0 = time.perf_counter()
