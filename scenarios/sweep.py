@@ -440,7 +440,12 @@ def _execute_local(todo: list[Run], out: Path, pool: ProcessPoolExecutor, n_work
     lane_busy = False
 
     def run_here(r: Run) -> None:
-        lane.put((r, run_one(r.argv, str(out / "runs" / r.run_id))))
+        try:
+            result = run_one(r.argv, str(out / "runs" / r.run_id))
+        except BaseException as err:  # noqa: BLE001 - run_one catches all but KeyboardInterrupt
+            result = {"status": "failed", "summary": {}, "error": f"{type(err).__name__}",
+                      "wall_time_s": 0.0, "pid": os.getpid()}
+        lane.put((r, result))  # always: the coordinator waits for this lane
 
     try:
         while order or futures or lane_busy:
