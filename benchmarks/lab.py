@@ -36,7 +36,6 @@ from _pin import pin_to_cpu0  # noqa: E402
 
 import sim  # noqa: E402,F401  (selects the GL backend first)
 from scenarios import lab  # noqa: E402
-from scenarios import recording as R  # noqa: E402
 from scenarios.recording import Recorder  # noqa: E402
 
 STAGES = ("render+noise", "tracking", "cone watch", "control", "truth metrics", "recording")
@@ -74,8 +73,7 @@ def one_run(args: argparse.Namespace, planner: str, X, record_dir: Path | None) 
     rec = None
     if record_dir is not None:
         rec = Recorder("bench_lab", save_path=record_dir / f"{planner}.rrd")
-        rec.log_model_static(run.sim.model)
-        rec.log_mesh(R.BONE_REGISTERED, run.model.vertices_m, run.model.faces)
+        run.log_static(rec)
         for name in ("_record_plots", "_record_world"):
             setattr(lab, name, _Timed(totals, "recording", getattr(lab, name)))
     try:

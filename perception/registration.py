@@ -177,6 +177,13 @@ class Verification:
         return self.reason == ""
 
 
+def read_only_pose(T) -> np.ndarray:
+    """A float copy of the 4×4 pose that cannot be written to (results hand out their pose)."""
+    out = np.array(T, dtype=float)
+    out.setflags(write=False)
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class RegistrationResult:
     """Outcome of :func:`register`. ``T_cam_bone`` exists only when the verdict is accepted:
@@ -199,9 +206,7 @@ class RegistrationResult:
         if (self.verdict == "accepted") != (self._T_cam_bone is not None):
             raise ValueError("an accepted result needs a pose and a rejected one must have none")
         if self._T_cam_bone is not None:
-            T = np.array(self._T_cam_bone, dtype=float)
-            T.setflags(write=False)
-            object.__setattr__(self, "_T_cam_bone", T)
+            object.__setattr__(self, "_T_cam_bone", read_only_pose(self._T_cam_bone))
 
     @property
     def accepted(self) -> bool:

@@ -41,6 +41,7 @@ from perception.registration import (
     Verification,
     as_cloud,
     model_down,
+    read_only_pose,
     refine,
     register,
     verify,
@@ -135,9 +136,7 @@ class TrackResult:
         if (self.state == TRACKING) != (self._T_cam_bone is not None):
             raise ValueError("a tracking result needs a pose and a lost one must have none")
         if self._T_cam_bone is not None:
-            T = np.array(self._T_cam_bone, dtype=float)
-            T.setflags(write=False)
-            object.__setattr__(self, "_T_cam_bone", T)
+            object.__setattr__(self, "_T_cam_bone", read_only_pose(self._T_cam_bone))
 
     @property
     def tracking(self) -> bool:

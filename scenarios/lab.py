@@ -215,6 +215,7 @@ class PlannerRun:
         else:
             self.model = load_bone_model([PHANTOM_PARTS[p] for p in self.scene.config.bone.parts])
         self.arm = ArmModel()
+        self._fk_cache = None
         self.X = T_E_C
         # The registration error's vertices: an evenly strided subset of at most TRE_VERTICES
         # of the model's. On the knee phantom (23k vertices) its mean differed from the full
@@ -287,14 +288,23 @@ class PlannerRun:
             depth[np.isin(self.truth.segmentation(), self.truth.bone_geom_ids())] = 0.0
         return replace(frame, depth_m=depth) if depth is not frame.depth_m else frame
 
+    def _fk(self, q: np.ndarray):
+        """The flange state at ``q`` from the robot's own model; the last one is kept, since
+        perception, control, the orbit's IK, the metrics and the recording of one tick all
+        ask for the same ``q``."""
+        key = q.tobytes()
+        if self._fk_cache is None or self._fk_cache[0] != key:
+            self._fk_cache = (key, self.arm.flange(q))
+        return self._fk_cache[1]
+
     def _flange(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        st = self.arm.flange(q)
+        st = self._fk(q)
         return st.T_base_flange, st.J_flange
 
     def perceive(self, frame) -> None:
         """Tracking and cone watch on one depth frame (robot knowledge only)."""
         q = self.sim.joint_positions("iiwa")
-        T_wc = self.arm.flange(q).T_base_flange @ self.X
+        T_wc = self._fk(q).T_base_flange @ self.X
         res = self.tracker.update(frame.depth_m, frame.intrinsics, T_wc)
         self.tracking_ms.append(res.latency_s * 1e3)
         occ = self.args.occlude_s
@@ -335,7 +345,7 @@ class PlannerRun:
             self.sim.command_velocities("iiwa", np.zeros(7))
             self.last_cmd = np.zeros(3)
             return
-        cam = (self.arm.flange(q).T_base_flange @ self.X)[:3, 3]
+        cam = (self._fk(q).T_base_flange @ self.X)[:3, 3]
         a = cam - self.target_est
         b = obs.predict_b(self.sim.time_s) if obs.present else None
         omega = np.zeros(3)
@@ -374,6 +384,7 @@ class PlannerRun:
     def measure(self, frame_tick: bool) -> None:
         """Truth-side metrics for this tick (the costly ones on camera ticks only)."""
         tr, s = self.truth, self.series
+        q = self.sim.joint_positions("iiwa")
         target = tr.target_world_m
         cam = tr.T_world_cam[:3, 3]
         tip = tr.obstacle_tip_world_m
@@ -387,16 +398,22 @@ class PlannerRun:
         if not frame_tick:
             s.reg_err_mm.append(s.reg_err_mm[-1] if s.reg_err_mm else float("nan"))
         elif self.T_cb is not None:
-            q = self.sim.joint_positions("iiwa")
-            T_wb_est = self.arm.flange(q).T_base_flange @ self.X @ self.T_cb
+            T_wb_est = self._fk(q).T_base_flange @ self.X @ self.T_cb
             s.reg_err_mm.append(_tre_mm(self.tre_vertices_m, T_wb_est, tr.T_world_bone))
         else:
             s.reg_err_mm.append(float("nan"))
         if tr.arm_contacts():
             self.contacts += 1
-        q = self.sim.joint_positions("iiwa")
         if np.any(q < self.arm.q_min) or np.any(q > self.arm.q_max):
             self.limit_violations += 1
+
+    def log_static(self, rec) -> None:
+        """The geometry the 3D view needs once: the lab and the registered model's mesh."""
+        from scenarios import recording as R
+
+        rec.log_model_static(self.sim.model)
+        rec.log_mesh(R.BONE_REGISTERED, self.model.vertices_m, self.model.faces,
+                     color=[120, 200, 120, 160])
 
     def run(self, rec=None, prefix: str = "", world: bool = False) -> float:
         """The whole run; returns its wall time [s]. ``rec``: a Recorder for the plots
@@ -517,7 +534,7 @@ def _record_world(rec, stream, run: PlannerRun, frame) -> None:
         shown.sight_m = sight
     if run.T_cb is not None:
         q = run.sim.joint_positions("iiwa")
-        T = run.arm.flange(q).T_base_flange @ run.X @ run.T_cb
+        T = run._fk(q).T_base_flange @ run.X @ run.T_cb
         moved = shown.T_bone is None or any(
             e > tol for e, tol in zip(pose_error(T, shown.T_bone), (_BONE_TOL_M, 0.01),
                                       strict=True))
@@ -582,9 +599,7 @@ def run(args: argparse.Namespace) -> dict:
                 rec.send_blueprint(R.grouped_plots_blueprint(
                     {m: [f"{p}/{m}" for p in args.planners] for m in PLOTS},
                     eye_position_m=tw + [-1.0, -1.4, 0.9], look_target_m=tw + [-0.3, 0, 0.3]))
-                rec.log_model_static(run_.sim.model)
-                rec.log_mesh(R.BONE_REGISTERED, run_.model.vertices_m, run_.model.faces,
-                             color=[120, 200, 120, 160])
+                run_.log_static(rec)
                 rec.log_text("world/info", f"3D view: planner '{shown}', obstacle "
                              f"{args.obstacle_speed:g} m/s; plots: {', '.join(args.planners)}",
                              static=True)

@@ -122,7 +122,6 @@ class _DepthRenderer:
         self._c = np.float32(-0.5 * c - 0.5)
         self._d = np.float32(-0.5 * d)
         self._catmask = int(mujoco.mjtCatBit.mjCAT_STATIC | mujoco.mjtCatBit.mjCAT_DYNAMIC)
-        self.camera_id = camera_id
         self._culler = FrustumCuller(model, camera_id, width / height)
 
     def render(self, data: mujoco.MjData, only_geoms: np.ndarray | None = None) -> np.ndarray:

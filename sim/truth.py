@@ -36,19 +36,15 @@ class GroundTruth:
         self._bone = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, BONE_BODY)
         self._bone_mocap = int(m.body_mocapid[self._bone])
         self._cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA_NAME)
-        self._lwr_geoms = [
-            g for g in range(m.ngeom)
-            if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[g])) or "")
-            .startswith(LWR4_PREFIX + "/")
-            and m.geom_contype[g] + m.geom_conaffinity[g] > 0
-        ]
-        self._lwr_geom_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}"
-                                for g in self._lwr_geoms]
         self._ee_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{LWR4_PREFIX}/ee")
         # Per geom: the body's name, the first component of it (the attached model: "iiwa14",
         # "lwr4", "table", ... or the body itself) as an integer label, and whether it is a robot.
         names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(b)) or "world"
                  for b in m.geom_bodyid]
+        self._lwr_geoms = [g for g in range(m.ngeom) if names[g].startswith(LWR4_PREFIX + "/")
+                           and m.geom_contype[g] + m.geom_conaffinity[g] > 0]
+        self._lwr_geom_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}"
+                                for g in self._lwr_geoms]
         roots = [n.split("/")[0] for n in names]
         labels = {r: i for i, r in enumerate(dict.fromkeys(roots))}
         self._geom_body_name = names
