@@ -370,14 +370,20 @@ def run(args: argparse.Namespace) -> dict:
     finally:
         progress.close()
         if pool is not None:
-            pool.shutdown(wait=not interrupted, cancel_futures=True)
-    parquet = table.write_parquet()
-    failed = sorted({r["run_id"] for r in table.rows if r.get("status") != "ok"})
-    figure = None
-    if not interrupted:
-        from scenarios import sweep_report
+            # Let the workers exit (~0.5 s each: GL, Open3D and interpreter teardown) while the
+            # tables and the report are written; they are joined below.
+            pool.shutdown(wait=False, cancel_futures=True)
+    try:
+        parquet = table.write_parquet()
+        failed = sorted({r["run_id"] for r in table.rows if r.get("status") != "ok"})
+        figure = None
+        if not interrupted:
+            from scenarios import sweep_report
 
-        figure = sweep_report.write(out, table.rows, args.target, args.metric)
+            figure = sweep_report.write(out, table.rows, args.target, args.metric)
+    finally:
+        if pool is not None and not interrupted:
+            pool.shutdown(wait=True)
     summary = {
         "scenario": args.target, "runs_total": len(runs), "runs_skipped": len(runs) - len(todo),
         "runs_failed": len(failed), "failed": failed, "interrupted": interrupted,
