@@ -191,3 +191,16 @@ def compare(cfg: LabKinematicConfig, planners: tuple[str, ...] = ("static", "pap
                 "camera_turn_deg": c.camera_turn_deg,
                 "ratio": c.los_distance_mean_m / base if base > 0 else None}
             for p, c in runs.items()}
+
+
+FRAME_DELAYS_S = (0.0, 1 / 30, 2 / 30, 3 / 30)  # zero to three depth frames at 30 Hz
+
+
+def paper_ratio_range(speed_mps: float, delays_s: tuple[float, ...] = FRAME_DELAYS_S,
+                      planner: str = "paper", **overrides) -> tuple[float, float]:
+    """(min, max) over ``delays_s`` of ``planner``'s mean LOS distance over static's [-]."""
+    base = run_crossing(LabKinematicConfig(speed_mps=speed_mps, **overrides), "static")
+    ratios = [run_crossing(LabKinematicConfig(speed_mps=speed_mps, reaction_delay_s=d,
+                                              **overrides), planner).los_distance_mean_m
+              / base.los_distance_mean_m for d in delays_s]
+    return min(ratios), max(ratios)

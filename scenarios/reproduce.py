@@ -4,10 +4,14 @@
    (``--robot`` adds the robot-mode study, about 1.5 min more at 320x240 on 2 cores).
 2. Figures 4–5 (lab experiment): a hand-eye calibration, stored once, then ``lab`` with the
    static and paper planners at 0.1, 0.2, 0.3 and 0.4 m/s, run ``--jobs`` at a time, and a
-   four-panel figure like Figure 5.
+   four-panel figure like Figure 5; ``--extra-speeds`` (0.15 m/s, where the issue sets its
+   doubling target) are run too, for the tables, not the figure.
+3. The lab crossing with an ideal camera (:mod:`scenarios.lab_kinematic`) at the same speeds,
+   for reaction delays of 0-3 depth frames: what the planner itself allows, without the arm.
 
 Everything goes under ``--out``: the figures, each run's summary and recording, and
-``REPORT.md`` with the numbers these runs produced.
+``REPORT.md`` with the numbers these runs produced and, for each of the paper's claims and the
+issue's lab targets, whether it holds (:mod:`scenarios.claims`).
 """
 
 from __future__ import annotations
@@ -24,13 +28,18 @@ from scenarios import common
 NAME = "reproduce"
 HELP = "regenerate the paper's figures (3 and 5) and a report of their numbers"
 SPEEDS_MPS = (0.1, 0.2, 0.3, 0.4)
+EXTRA_SPEEDS_MPS = (0.15,)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=common.DEFAULT_OUT_DIR / "reproduce")
     p.add_argument("--jobs", type=int, default=2, help="lab runs in parallel (default 2)")
     p.add_argument("--speeds", default=",".join(map(str, SPEEDS_MPS)),
-                   help="obstacle speeds of the lab runs [m/s] (default 0.1,0.2,0.3,0.4)")
+                   help="obstacle speeds of the lab runs and Figure 5 [m/s] "
+                        "(default 0.1,0.2,0.3,0.4)")
+    p.add_argument("--extra-speeds", default=",".join(map(str, EXTRA_SPEEDS_MPS)),
+                   help="more lab speeds for the tables and claims, not the figure [m/s] "
+                        "(default 0.15; '' for none)")
     p.add_argument("--resolution", type=common.resolution, default=(320, 240),
                    help="depth mode of the lab runs (default 320x240)")
     p.add_argument("--robot", action="store_true", help="also run paper-sim in robot mode")
@@ -38,13 +47,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
 
 
-def _speeds(text: str) -> list[float]:
+def _speeds(text: str, option: str = "--speeds", allow_empty: bool = False) -> list[float]:
     try:
         speeds = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise common.UsageError(f"--speeds '{text}' must be a comma list of numbers") from None
-    if not speeds or any(not 0 < v <= 1.0 for v in speeds):
-        raise common.UsageError(f"--speeds '{text}': each speed must be in (0, 1] m/s")
+        raise common.UsageError(f"{option} '{text}' must be a comma list of numbers") from None
+    if (not speeds and not allow_empty) or any(not 0 < v <= 1.0 for v in speeds):
+        raise common.UsageError(f"{option} '{text}': each speed must be in (0, 1] m/s")
     return speeds
 
 
@@ -62,6 +71,8 @@ def run(args: argparse.Namespace) -> dict:
     if args.jobs < 1:
         raise common.UsageError(f"--jobs {args.jobs} must be >= 1")
     speeds = _speeds(args.speeds)
+    extra = [v for v in _speeds(args.extra_speeds, "--extra-speeds", allow_empty=True)
+             if v not in speeds]
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -86,7 +97,7 @@ def run(args: argparse.Namespace) -> dict:
         handeye_estimate(ns)
     argvs = [["lab", "--obstacle-speed", str(v), *lab_common,
               "--save", str(out / f"lab_{v:g}mps.rrd"), "--figure", str(out / f"lab_{v:g}mps.png")]
-             for v in speeds]
+             for v in [*speeds, *extra]]
     if args.jobs == 1:
         labs = [_run_cli(a) for a in argvs]
     else:
@@ -96,10 +107,14 @@ def run(args: argparse.Namespace) -> dict:
     from scenarios.lab import load_series
 
     fig5 = plot_figure5_grid({s["obstacle_speed_mps"]: load_series(Path(s["series"]))
-                              for s in labs}, out / "figure5.png")
-    for s, v in zip(labs, speeds, strict=True):
-        (out / f"lab_{v:g}mps.json").write_text(json.dumps(s, default=str))
-    report = write_report(out, fig3, robot, labs)
+                              for s in labs if s["obstacle_speed_mps"] in speeds},
+                             out / "figure5.png")
+    for s in labs:
+        (out / f"lab_{s['obstacle_speed_mps']:g}mps.json").write_text(json.dumps(s, default=str))
+    from scenarios.lab_kinematic import FRAME_DELAYS_S, paper_ratio_range
+
+    ideal = {s["obstacle_speed_mps"]: paper_ratio_range(s["obstacle_speed_mps"]) for s in labs}
+    report = write_report(out, fig3, robot, labs, ideal, FRAME_DELAYS_S)
     return {"scenario": NAME, "out": str(out), "figure3": str(out / "figure3.png"),
             "figure5": str(fig5), "report": str(report), "lab_runs": len(labs),
             "wall_time_s": time.perf_counter() - t0}
@@ -112,9 +127,17 @@ def build_lab_namespace(lab_argv: list[str]) -> argparse.Namespace:
     return ns
 
 
-def write_report(out: Path, fig3: dict, robot: dict | None, labs: list[dict]) -> Path:
+def write_report(out: Path, fig3: dict, robot: dict | None, labs: list[dict],
+                 ideal: dict[float, tuple[float, float]] | None = None,
+                 ideal_delays_s: tuple[float, ...] = ()) -> Path:
+    from scenarios import claims
+
+    labs = sorted(labs, key=lambda s: s["obstacle_speed_mps"])
     lines = ["# regassist: the paper's figures, regenerated", "",
              "Numbers computed by `regassist reproduce` in this run.", "",
+             "## The paper's claims and the issue's lab targets", "",
+             *claims.markdown(claims.figure3_claims(fig3["cases"])
+                              + claims.figure5_claims(labs, ideal)), "",
              "## Figure 3: simulation study (kinematic mode)", "",
              "| speed ratio | offset [deg] | planner | min angle [deg] | penetration [deg] | "
              "reduction |", "|---|---|---|---|---|---|"]
@@ -133,18 +156,30 @@ def write_report(out: Path, fig3: dict, robot: dict | None, labs: list[dict]) ->
               "| speed [m/s] | planner | LOS distance mean [mm] | min angle [deg] | "
               "visible min | reg. error median / max [mm] | contacts |",
               "|---|---|---|---|---|---|---|"]
+    ratios = claims.lab_ratios(labs)
     for s in labs:
+        v = s["obstacle_speed_mps"]
         for r in s["runs"]:
             los = r["los_distance_mean_m"]
             lines.append(
-                f"| {s['obstacle_speed_mps']:g} | {r['planner']} | "
+                f"| {v:g} | {r['planner']} | "
                 f"{'' if los is None else f'{los * 1e3:.1f}'} | {r['angle_min_deg']:.2f} | "
                 f"{r['visible_fraction_min']:.2f} | {r['registration_error_mm_median']:.2f} / "
                 f"{r['registration_error_mm_max']:.2f} | {r['arm_contacts']} |")
-        runs = {r["planner"]: r for r in s["runs"]}
-        if "static" in runs and "paper" in runs and runs["static"]["los_distance_mean_m"]:
-            ratio = runs["paper"]["los_distance_mean_m"] / runs["static"]["los_distance_mean_m"]
-            lines.append(f"|  | paper / static | {ratio:.2f}x | | | | |")
+        if v in ratios:
+            lines.append(f"|  | paper / static | {ratios[v]:.2f}x | | | | |")
+    if ideal:
+        delays = ", ".join(f"{d * 1e3:.0f}" for d in ideal_delays_s)
+        lines += ["", "## The same crossing with an ideal camera", "",
+                  "`scenarios.lab_kinematic`: the lab's geometry and planner, the exact tool "
+                  "point, the camera turning at exactly its speed, no arm; range over reaction "
+                  f"delays of {delays} ms: what the planner's rule allows in this geometry. "
+                  "Where the lab's measured ratio falls below it, perception, the IK and the "
+                  "arm cost the difference.", "",
+                  "| speed [m/s] | lab, measured | ideal camera |", "|---|---|---|"]
+        for v, (lo, hi) in sorted(ideal.items()):
+            meas = f"{ratios[v]:.2f}x" if v in ratios else ""
+            lines.append(f"| {v:g} | {meas} | {lo:.2f}-{hi:.2f}x |")
     path = out / "REPORT.md"
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -12,7 +12,8 @@ def test_reproduce_reduced(tmp_path):
     out = tmp_path / "repro"
     proc = subprocess.run(
         [sys.executable, "-m", "scenarios", "reproduce", "--out", str(out), "--speeds", "0.4",
-         "--jobs", "1", "--json"], capture_output=True, text=True, cwd=tmp_path, timeout=900)
+         "--extra-speeds", "", "--jobs", "1", "--json"], capture_output=True, text=True,
+        cwd=tmp_path, timeout=900)
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)  # one JSON line, nothing else on stdout
     assert summary["lab_runs"] == 1
@@ -21,6 +22,10 @@ def test_reproduce_reduced(tmp_path):
         assert (out / name).stat().st_size > 0, name
     report = (out / "REPORT.md").read_text()
     assert "| 1.2 | 0 | paper |" in report and "| 0.4 | paper |" in report
+    # The claims are judged on this run: 0.1 and 0.15 m/s were not run, 0.4 m/s was.
+    assert ("| paper Fig. 5 | at 0.1 m/s the paper planner's mean distance to the line of sight "
+            "almost doubles the static camera's (>= 1.8x) | not run | **not measured** |") in report
+    assert "| 0.4 | " in report.split("ideal camera")[-1]  # the ideal-camera table has 0.4 m/s
 
 
 def test_reproduce_bad_speeds(capsys):
@@ -28,3 +33,5 @@ def test_reproduce_bad_speeds(capsys):
 
     assert main(["reproduce", "--speeds", "0.1,2"]) == 2
     assert "--speeds '0.1,2': each speed must be in (0, 1] m/s" in capsys.readouterr().err
+    assert main(["reproduce", "--extra-speeds", "fast"]) == 2
+    assert "--extra-speeds 'fast' must be a comma list of numbers" in capsys.readouterr().err

@@ -1,0 +1,78 @@
+"""Verdicts on the paper's claims follow the numbers (scenarios.claims)."""
+
+from __future__ import annotations
+
+import pytest
+
+from scenarios import claims
+
+
+def _cases(reductions: dict[tuple[float, float], float]) -> list[dict]:
+    return [{"planner": "paper", "speed_ratio": r, "offset_deg": o, "reduction": v}
+            for (r, o), v in reductions.items()] + [
+        {"planner": "static", "speed_ratio": 1.2, "offset_deg": 0.0, "reduction": None}]
+
+
+def _lab(speed: float, static_mm: float, paper_mm: float, vis=(0.6, 0.9), err=(0.8, 1.4),
+         contacts: int = 0) -> dict:
+    def run(planner, los_mm, v):
+        return {"planner": planner, "los_distance_mean_m": los_mm / 1e3,
+                "visible_fraction_min": v, "registration_error_mm_median": err[0],
+                "registration_error_mm_max": err[1], "arm_contacts": contacts,
+                "joint_limit_violations": 0}
+    return {"obstacle_speed_mps": speed,
+            "runs": [run("static", static_mm, vis[0]), run("paper", paper_mm, vis[1])]}
+
+
+GOOD_FIG3 = {(1.2, 0.0): 0.8, (1.2, 10.0): 0.97, (1.5, 0.0): 0.7, (1.5, 10.0): 0.95,
+             (2.0, 0.0): 0.5, (2.0, 10.0): 0.8, (3.0, 0.0): 0.3, (3.0, 10.0): 0.6}
+
+
+def test_figure3_claims_hold_on_good_numbers():
+    verdicts = [c.verdict for c in claims.figure3_claims(_cases(GOOD_FIG3))]
+    assert verdicts == [claims.HOLDS] * 3
+
+
+def test_one_case_at_two_thirds_fails_the_first_claim_and_is_named():
+    c = claims.figure3_claims(_cases({**GOOD_FIG3, (1.5, 0.0): 2 / 3}))[0]
+    assert c.verdict == claims.FAILS
+    assert "not above 2/3: 1.5x at 0 deg: 0.667" in c.measured
+
+
+def test_faster_obstacles_doing_better_fails_the_third_claim():
+    c = claims.figure3_claims(_cases({**GOOD_FIG3, (3.0, 0.0): 0.99, (3.0, 10.0): 0.99}))[2]
+    assert c.verdict == claims.FAILS
+
+
+def test_figure5_claims_judge_each_target():
+    labs = [_lab(0.1, 33.0, 70.0), _lab(0.15, 33.0, 50.0), _lab(0.2, 33.0, 45.0),
+            _lab(0.3, 33.0, 40.0), _lab(0.4, 33.0, 37.0)]
+    by_claim = {c.claim.split(" the ")[0]: c for c in claims.figure5_claims(
+        labs, ideal={0.15: (1.4, 1.7)})}
+    assert by_claim["at 0.1 m/s"].verdict == claims.HOLDS
+    assert by_claim["at 0.15 m/s"].verdict == claims.FAILS
+    assert by_claim["at 0.15 m/s"].measured == "1.52x; ideal camera, same planner: 1.40-1.70x"
+    verdicts = [c.verdict for c in claims.figure5_claims(labs)]
+    assert verdicts == [claims.HOLDS, claims.FAILS, claims.HOLDS, claims.HOLDS, claims.HOLDS,
+                        claims.HOLDS]
+
+
+@pytest.mark.parametrize(("change", "index"), [
+    ({"vis": (0.9, 0.9)}, 3),  # visible fraction only equal, not above
+    ({"err": (2.5, 3.0)}, 4),  # median above 2 mm
+    ({"contacts": 1}, 5),
+])
+def test_figure5_failures_are_reported(change, index):
+    labs = [_lab(0.1, 33.0, 70.0, **change), _lab(0.4, 33.0, 37.0)]
+    assert claims.figure5_claims(labs)[index].verdict == claims.FAILS
+
+
+def test_missing_speeds_are_not_measured():
+    out = claims.figure5_claims([_lab(0.4, 33.0, 37.0)])
+    assert out[0].measured == "not run" and out[0].verdict == claims.UNMEASURED
+    assert out[2].verdict == claims.UNMEASURED  # one speed: no trend to judge
+
+
+def test_markdown_has_a_row_per_claim():
+    rows = claims.markdown(claims.figure5_claims([_lab(0.4, 33.0, 37.0)]))
+    assert rows[0] == "| source | claim | measured | verdict |" and len(rows) == 2 + 6
