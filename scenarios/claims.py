@@ -72,12 +72,20 @@ def _lab_table(labs: Iterable[dict]) -> dict[float, dict[str, dict]]:
     return {float(s["obstacle_speed_mps"]): {r["planner"]: r for r in s["runs"]} for s in labs}
 
 
-def lab_ratios(labs: Iterable[dict]) -> dict[float, float]:
-    """{speed [m/s]: paper / static mean LOS distance} over the runs that have both."""
+# The two readings of "the obstacle's distance to the line of sight" a lab summary carries.
+DISTANCE_METRICS = {
+    "los_distance_mean_m": "the tool tip's distance",
+    "los_clearance_mean_m": "the end-effector's nearest point, 0 while the tool cuts the line",
+}
+
+
+def lab_ratios(labs: Iterable[dict], metric: str = "los_distance_mean_m") -> dict[float, float]:
+    """{speed [m/s]: paper / static mean of ``metric``} over the runs that have both."""
     out = {}
     for v, runs in sorted(_lab_table(labs).items()):
-        if "paper" in runs and "static" in runs and runs["static"]["los_distance_mean_m"]:
-            out[v] = runs["paper"]["los_distance_mean_m"] / runs["static"]["los_distance_mean_m"]
+        if "paper" in runs and "static" in runs and runs["static"].get(metric) \
+                and runs["paper"].get(metric) is not None:
+            out[v] = runs["paper"][metric] / runs["static"][metric]
     return out
 
 
@@ -89,17 +97,18 @@ def figure5_claims(labs: list[dict], ideal: dict[float, tuple[float, float]] | N
     table = _lab_table(labs)
     out = []
     for v in SLOW_SPEEDS_MPS:
-        r = ratios.get(v)
-        context = ""
-        if ideal and v in ideal:
-            lo, hi = ideal[v]
-            context = f"; ideal camera, same planner: {lo:.2f}-{hi:.2f}x"
-        out.append(Claim(
-            "paper Fig. 5" if v == 0.1 else "issue 6",
-            f"at {v:g} m/s the paper planner's mean distance to the line of sight almost "
-            f"doubles the static camera's (>= {DOUBLING_THRESHOLD:g}x)",
-            ("not run" if r is None else f"{r:.2f}x") + context,
-            _verdict(None if r is None else r >= DOUBLING_THRESHOLD)))
+        for metric, reading in DISTANCE_METRICS.items():
+            r = lab_ratios(labs, metric).get(v)
+            context = ""
+            if ideal and v in ideal and metric == "los_distance_mean_m":
+                lo, hi = ideal[v]
+                context = f"; ideal camera, same planner: {lo:.2f}-{hi:.2f}x"
+            out.append(Claim(
+                "paper Fig. 5" if v == 0.1 else "issue 6",
+                f"at {v:g} m/s the paper planner's mean distance to the line of sight almost "
+                f"doubles the static camera's (>= {DOUBLING_THRESHOLD:g}x; {reading})",
+                ("not run" if r is None else f"{r:.2f}x") + context,
+                _verdict(None if r is None else r >= DOUBLING_THRESHOLD)))
     paper_speeds = [v for v in ratios if v in (0.1, 0.2, 0.3, 0.4)]
     out.append(Claim(
         "paper Fig. 5",

@@ -16,7 +16,10 @@ for drawing only.
 Metric definitions (DESIGN.md §4):
 
 - the obstacle is the LWR4+ tool tip (the paper used "the point on the end-effector nearest to
-  the LOS"); the line of sight runs from the true bone centre to the true camera;
+  the LOS" as the planner's input); the line of sight runs from the true bone centre to the
+  true camera. ``los_clearance_*`` measure the end-effector's nearest surface point instead
+  (0 while the tool cuts the line of sight), the other reading of "the obstacle's nearest
+  point to the line of sight";
 - "during the crossing" is while the tip is inside the cone of the camera's start pose (within
   one cone radius of the crossing point along its line);
 - the visible fraction compares the bone pixels seen with those of an unobstructed view;
@@ -42,6 +45,8 @@ from scenarios import common
 NAME = "lab"
 HELP = "the paper's lab experiment: register, track, watch the cone, escape the LWR4+"
 PLOTS = ["los_distance_m", "angle_ab_deg", "visible_fraction", "registration_error_mm"]
+# Plots shown in another's view: the end-effector's nearest-point distance beside the tip's.
+PLOTS_WITH = {"los_distance_m": ("los_clearance_m",)}
 DEFAULT_HANDEYE = common.DEFAULT_OUT_DIR / "handeye.json"
 TRE_VERTICES = 2000
 
@@ -115,6 +120,7 @@ class Series:
 
     t_s: list[float] = field(default_factory=list)
     los_m: list[float] = field(default_factory=list)
+    clear_m: list[float] = field(default_factory=list)
     angle_deg: list[float] = field(default_factory=list)
     in_crossing: list[bool] = field(default_factory=list)
     visible: list[float] = field(default_factory=list)
@@ -390,6 +396,7 @@ class PlannerRun:
         tip = tr.obstacle_tip_world_m
         s.t_s.append(self.sim.time_s)
         s.los_m.append(_los_distance(tip, target, cam))
+        s.clear_m.append(tr.end_effector_clearance_m(target, cam))
         s.angle_deg.append(_angle_deg(cam - target, tip - target))
         inside = np.linalg.norm(tip - self.crossing_centre) <= self.crossing_radius
         s.in_crossing.append(bool(inside))
@@ -448,6 +455,7 @@ class PlannerRun:
     def summary(self, wall_s: float) -> dict:
         s = self.series
         los = np.array(s.los_m)
+        clear = np.array(s.clear_m, dtype=float)
         crossing = np.array(s.in_crossing)
         ang = np.array(s.angle_deg)
         vis = np.array(s.visible) if s.visible else np.array([np.nan])
@@ -460,6 +468,8 @@ class PlannerRun:
             "planner": self.planner_name,
             "los_distance_mean_m": float(los[crossing].mean()) if crossing.any() else None,
             "los_distance_min_m": float(los[crossing].min()) if crossing.any() else None,
+            "los_clearance_mean_m": float(clear[crossing].mean()) if crossing.any() else None,
+            "los_clearance_min_m": float(clear[crossing].min()) if crossing.any() else None,
             "angle_min_deg": float(ang.min()),
             "visible_fraction_min": float(np.nanmin(vis)),
             "visible_fraction_mean": float(np.nanmean(vis)),
@@ -494,7 +504,8 @@ def _make_ik(kind: str, scene):
 
 def _record_plots(rec, run: PlannerRun, prefix: str) -> None:
     s = run.series
-    values = {f"{prefix}los_distance_m": s.los_m[-1], f"{prefix}angle_ab_deg": s.angle_deg[-1],
+    values = {f"{prefix}los_distance_m": s.los_m[-1], f"{prefix}los_clearance_m": s.clear_m[-1],
+              f"{prefix}angle_ab_deg": s.angle_deg[-1],
               f"{prefix}registration_error_mm": s.reg_err_mm[-1]}
     if s.visible:
         values[f"{prefix}visible_fraction"] = s.visible[-1]
@@ -597,7 +608,8 @@ def run(args: argparse.Namespace) -> dict:
             if planner == shown:
                 tw = run_.truth.target_world_m
                 rec.send_blueprint(R.grouped_plots_blueprint(
-                    {m: [f"{p}/{m}" for p in args.planners] for m in PLOTS},
+                    {m: [f"{p}/{n}" for p in args.planners for n in (m, *PLOTS_WITH.get(m, ()))]
+                     for m in PLOTS},
                     eye_position_m=tw + [-1.0, -1.4, 0.9], look_target_m=tw + [-0.3, 0, 0.3]))
                 run_.log_static(rec)
                 rec.log_text("world/info", f"3D view: planner '{shown}', obstacle "

@@ -153,21 +153,27 @@ def write_report(out: Path, fig3: dict, robot: dict | None, labs: list[dict],
             lines.append(f"| {c['speed_ratio']:g} | {c['offset_deg']:g} | {c['planner']} | "
                          f"{red} |")
     lines += ["", "## Figure 5: lab experiment", "",
-              "| speed [m/s] | planner | LOS distance mean [mm] | min angle [deg] | "
+              "Tip: the LWR4+ tool tip's distance to the line of sight; nearest: the "
+              "end-effector's nearest point (0 while the tool cuts the line). Means over the "
+              "crossing.", "",
+              "| speed [m/s] | planner | tip [mm] | nearest [mm] | min angle [deg] | "
               "visible min | reg. error median / max [mm] | contacts |",
-              "|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|"]
     ratios = claims.lab_ratios(labs)
+    near_ratios = claims.lab_ratios(labs, "los_clearance_mean_m")
     for s in labs:
         v = s["obstacle_speed_mps"]
         for r in s["runs"]:
-            los = r["los_distance_mean_m"]
+            los, near = r["los_distance_mean_m"], r.get("los_clearance_mean_m")
             lines.append(
                 f"| {v:g} | {r['planner']} | "
-                f"{'' if los is None else f'{los * 1e3:.1f}'} | {r['angle_min_deg']:.2f} | "
+                f"{'' if los is None else f'{los * 1e3:.1f}'} | "
+                f"{'' if near is None else f'{near * 1e3:.1f}'} | {r['angle_min_deg']:.2f} | "
                 f"{r['visible_fraction_min']:.2f} | {r['registration_error_mm_median']:.2f} / "
                 f"{r['registration_error_mm_max']:.2f} | {r['arm_contacts']} |")
         if v in ratios:
-            lines.append(f"|  | paper / static | {ratios[v]:.2f}x | | | | |")
+            near = f"{near_ratios[v]:.2f}x" if v in near_ratios else ""
+            lines.append(f"|  | paper / static | {ratios[v]:.2f}x | {near} | | | | |")
     if ideal:
         delays = ", ".join(f"{d * 1e3:.0f}" for d in ideal_delays_s)
         lines += ["", "## The same crossing with an ideal camera", "",
@@ -176,7 +182,7 @@ def write_report(out: Path, fig3: dict, robot: dict | None, labs: list[dict],
                   f"delays of {delays} ms: what the planner's rule allows in this geometry. "
                   "Where the lab's measured ratio falls below it, perception, the IK and the "
                   "arm cost the difference.", "",
-                  "| speed [m/s] | lab, measured | ideal camera |", "|---|---|---|"]
+                  "| speed [m/s] | lab, measured (tip) | ideal camera (tip) |", "|---|---|---|"]
         for v, (lo, hi) in sorted(ideal.items()):
             meas = f"{ratios[v]:.2f}x" if v in ratios else ""
             lines.append(f"| {v:g} | {meas} | {lo:.2f}-{hi:.2f}x |")

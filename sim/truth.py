@@ -27,6 +27,35 @@ class GeomState:
     T_world_geom: np.ndarray
 
 
+def segment_distance_m(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
+    """Shortest distance between the segments p0-p1 and q0-q1 [m] (either may be a point).
+
+    Minimises |p0 + s (p1 - p0) - q0 - t (q1 - q0)| over s, t in [0, 1]: the unconstrained
+    optimum clamped to the square, then each edge of the square checked (exact for segments).
+    """
+    p0, p1, q0, q1 = (np.asarray(v, dtype=float) for v in (p0, p1, q0, q1))
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a, e, b = float(d1 @ d1), float(d2 @ d2), float(d1 @ d2)
+    c, f = float(d1 @ r), float(d2 @ r)
+
+    def dist(s: float, t: float) -> float:
+        return float(np.linalg.norm(r + s * d1 - t * d2))
+
+    def on_p(t: float) -> float:  # best s for a fixed t
+        return 0.0 if a <= 1e-18 else min(1.0, max(0.0, (t * b - c) / a))
+
+    def on_q(s: float) -> float:  # best t for a fixed s
+        return 0.0 if e <= 1e-18 else min(1.0, max(0.0, (s * b + f) / e))
+
+    candidates = [(0.0, on_q(0.0)), (1.0, on_q(1.0)), (on_p(0.0), 0.0), (on_p(1.0), 1.0)]
+    den = a * e - b * b
+    if den > 1e-18 * max(a * e, 1e-30):
+        s, t = (b * f - c * e) / den, (a * f - b * c) / den
+        if 0.0 <= s <= 1.0 and 0.0 <= t <= 1.0:
+            candidates.append((s, t))
+    return min(dist(s, t) for s, t in candidates)
+
+
 class GroundTruth:
     """Read-only views of the true state of a :class:`~sim.simulation.Simulation`."""
 
@@ -45,6 +74,7 @@ class GroundTruth:
                            and m.geom_contype[g] + m.geom_conaffinity[g] > 0]
         self._lwr_geom_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}"
                                 for g in self._lwr_geoms]
+        self._ee_geoms = [g for g in self._lwr_geoms if names[g] == f"{LWR4_PREFIX}/ee"]
         roots = [n.split("/")[0] for n in names]
         labels = {r: i for i, r in enumerate(dict.fromkeys(roots))}
         self._geom_body_name = names
@@ -93,6 +123,27 @@ class GroundTruth:
         if self._ee_site < 0:
             return None
         return self._sim.data.site_xpos[self._ee_site].copy()
+
+    def end_effector_clearance_m(self, p0: np.ndarray, p1: np.ndarray) -> float | None:
+        """Distance from the segment p0-p1 (world [m]) to the nearest point of the LWR4+
+        end-effector (the tool body's collision geoms: its sphere exactly, its cylinder as a
+        capsule, at most its 15 mm radius too near at the flat end), 0 where they overlap.
+        None without an LWR4+."""
+        if not self._ee_geoms:
+            return None
+        d = self._sim.data
+        m = self._sim.model
+        best = np.inf
+        for g in self._ee_geoms:
+            c = d.geom_xpos[g]
+            gtype, size = int(m.geom_type[g]), m.geom_size[g]
+            if gtype in (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER):
+                axis = d.geom_xmat[g].reshape(3, 3)[:, 2] * size[1]
+                gap = segment_distance_m(p0, p1, c - axis, c + axis) - size[0]
+            else:  # sphere (the tool has no other shapes): its bounding radius
+                gap = segment_distance_m(p0, p1, c, c) - float(m.geom_rbound[g])
+            best = min(best, gap)
+        return max(0.0, float(best))
 
     def obstacle_geoms(self) -> list[GeomState]:
         """The obstacle arm's collision geometry, posed in world."""

@@ -14,9 +14,11 @@ def _cases(reductions: dict[tuple[float, float], float]) -> list[dict]:
 
 
 def _lab(speed: float, static_mm: float, paper_mm: float, vis=(0.6, 0.9), err=(0.8, 1.4),
-         contacts: int = 0) -> dict:
+         contacts: int = 0, clearance_mm=(8.0, 40.0)) -> dict:
     def run(planner, los_mm, v):
+        clear = clearance_mm[planner == "paper"]
         return {"planner": planner, "los_distance_mean_m": los_mm / 1e3,
+                "los_clearance_mean_m": clear / 1e3,
                 "visible_fraction_min": v, "registration_error_mm_median": err[0],
                 "registration_error_mm_max": err[1], "arm_contacts": contacts,
                 "joint_limit_violations": 0}
@@ -47,20 +49,23 @@ def test_faster_obstacles_doing_better_fails_the_third_claim():
 def test_figure5_claims_judge_each_target():
     labs = [_lab(0.1, 33.0, 70.0), _lab(0.15, 33.0, 50.0), _lab(0.2, 33.0, 45.0),
             _lab(0.3, 33.0, 40.0), _lab(0.4, 33.0, 37.0)]
-    by_claim = {c.claim.split(" the ")[0]: c for c in claims.figure5_claims(
-        labs, ideal={0.15: (1.4, 1.7)})}
-    assert by_claim["at 0.1 m/s"].verdict == claims.HOLDS
-    assert by_claim["at 0.15 m/s"].verdict == claims.FAILS
-    assert by_claim["at 0.15 m/s"].measured == "1.52x; ideal camera, same planner: 1.40-1.70x"
+    out = claims.figure5_claims(labs, ideal={0.15: (1.4, 1.7)})
+    tip = {c.claim.split(" the ")[0]: c for c in out if "tool tip" in c.claim}
+    near = {c.claim.split(" the ")[0]: c for c in out if "nearest point" in c.claim}
+    assert tip["at 0.1 m/s"].verdict == claims.HOLDS
+    assert tip["at 0.15 m/s"].verdict == claims.FAILS
+    assert tip["at 0.15 m/s"].measured == "1.52x; ideal camera, same planner: 1.40-1.70x"
+    assert near["at 0.15 m/s"].measured == "5.00x"  # 40 / 8 mm: each reading judged alone
+    assert near["at 0.15 m/s"].verdict == claims.HOLDS
     verdicts = [c.verdict for c in claims.figure5_claims(labs)]
-    assert verdicts == [claims.HOLDS, claims.FAILS, claims.HOLDS, claims.HOLDS, claims.HOLDS,
-                        claims.HOLDS]
+    assert verdicts == [claims.HOLDS, claims.HOLDS, claims.FAILS, claims.HOLDS, claims.HOLDS,
+                        claims.HOLDS, claims.HOLDS, claims.HOLDS]
 
 
 @pytest.mark.parametrize(("change", "index"), [
-    ({"vis": (0.9, 0.9)}, 3),  # visible fraction only equal, not above
-    ({"err": (2.5, 3.0)}, 4),  # median above 2 mm
-    ({"contacts": 1}, 5),
+    ({"vis": (0.9, 0.9)}, 5),  # visible fraction only equal, not above
+    ({"err": (2.5, 3.0)}, 6),  # median above 2 mm
+    ({"contacts": 1}, 7),
 ])
 def test_figure5_failures_are_reported(change, index):
     labs = [_lab(0.1, 33.0, 70.0, **change), _lab(0.4, 33.0, 37.0)]
@@ -70,9 +75,9 @@ def test_figure5_failures_are_reported(change, index):
 def test_missing_speeds_are_not_measured():
     out = claims.figure5_claims([_lab(0.4, 33.0, 37.0)])
     assert out[0].measured == "not run" and out[0].verdict == claims.UNMEASURED
-    assert out[2].verdict == claims.UNMEASURED  # one speed: no trend to judge
+    assert out[4].verdict == claims.UNMEASURED  # one speed: no trend to judge
 
 
 def test_markdown_has_a_row_per_claim():
     rows = claims.markdown(claims.figure5_claims([_lab(0.4, 33.0, 37.0)]))
-    assert rows[0] == "| source | claim | measured | verdict |" and len(rows) == 2 + 6
+    assert rows[0] == "| source | claim | measured | verdict |" and len(rows) == 2 + 8

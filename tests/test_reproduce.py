@@ -24,7 +24,8 @@ def test_reproduce_reduced(tmp_path):
     assert "| 1.2 | 0 | paper |" in report and "| 0.4 | paper |" in report
     # The claims are judged on this run: 0.1 and 0.15 m/s were not run, 0.4 m/s was.
     assert ("| paper Fig. 5 | at 0.1 m/s the paper planner's mean distance to the line of sight "
-            "almost doubles the static camera's (>= 1.8x) | not run | **not measured** |") in report
+            "almost doubles the static camera's (>= 1.8x; the tool tip's distance) | not run | "
+            "**not measured** |") in report
     assert "| 0.4 | " in report.split("ideal camera")[-1]  # the ideal-camera table has 0.4 m/s
 
 

@@ -1,0 +1,75 @@
+"""Segment distances and the LWR4+ end-effector's clearance from a line of sight (sim.truth)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim.truth import segment_distance_m
+
+
+def _brute(p0, p1, q0, q1, n=801):
+    s = np.linspace(0.0, 1.0, n)
+    P = p0 + s[:, None] * (p1 - p0)
+    Q = q0 + s[:, None] * (q1 - q0)
+    return float(np.min(np.linalg.norm(P[:, None, :] - Q[None, :, :], axis=2)))
+
+
+def test_segment_distance_matches_brute_force_on_random_segments():
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        p0, p1, q0, q1 = rng.normal(size=(4, 3))
+        exact = segment_distance_m(p0, p1, q0, q1)
+        # The sampled minimum is never below the exact one and within one sample step of it.
+        brute = _brute(p0, p1, q0, q1)
+        assert exact <= brute + 1e-12
+        step = max(np.linalg.norm(p1 - p0), np.linalg.norm(q1 - q0)) / 800
+        assert brute - exact <= step
+
+
+@pytest.mark.parametrize(("p0", "p1", "q0", "q1", "expected"), [
+    ((0, 0, 0), (1, 0, 0), (0.5, 1, 0), (0.5, 2, 0), 1.0),  # perpendicular, T-shape
+    ((0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 1, 0), 1.0),  # parallel
+    ((0, 0, 0), (1, 0, 0), (2, 0, 0), (3, 0, 0), 1.0),  # collinear, apart
+    ((0, 0, 0), (1, 0, 0), (0.5, -1, 1), (0.5, 1, 1), 1.0),  # skew, crossing above
+    ((0, 0, 0), (0, 0, 0), (1, 1, 0), (1, 1, 0), 2 ** 0.5),  # two points
+    ((0, 0, 0), (1, 0, 0), (0.3, 0.4, 0), (0.3, 0.4, 0), 0.4),  # point beside a segment
+])
+def test_segment_distance_cases(p0, p1, q0, q1, expected):
+    assert segment_distance_m(*(np.array(v, float) for v in (p0, p1, q0, q1))) == \
+        pytest.approx(expected, abs=1e-12)
+
+
+@pytest.fixture(scope="module")
+def truth():
+    import sim  # noqa: F401
+    from sim.scene import build_scene
+    from sim.simulation import Simulation
+    from sim.truth import GroundTruth
+
+    return GroundTruth(Simulation(build_scene()))
+
+
+def _tool_frame(truth):
+    """The tool sphere's centre and an orthonormal (u, w, v), u from the centre to the tip."""
+    sphere = next(g for g in truth.obstacle_geoms() if g.type == 2 and g.size[0] == 0.04)
+    c = sphere.T_world_geom[:3, 3]
+    u = truth.obstacle_tip_world_m - c
+    u /= np.linalg.norm(u)
+    w = np.cross(u, [0.0, 0.0, 1.0] if abs(u[2]) < 0.9 else [1.0, 0.0, 0.0])
+    w /= np.linalg.norm(w)
+    return c, u, w, np.cross(u, w)
+
+
+def test_clearance_is_the_tool_sphere_gap(truth):
+    c, u, w, v = _tool_frame(truth)
+    assert np.linalg.norm(truth.obstacle_tip_world_m - c) == pytest.approx(0.04)
+    # A line 0.1 m beside the sphere's centre, across the tool: 0.06 m from its surface (the
+    # tool's cylinder is on the far side of the centre, along -u).
+    gap = truth.end_effector_clearance_m(c + 0.1 * w - v, c + 0.1 * w + v)
+    assert gap == pytest.approx(0.06, abs=1e-9)
+
+
+def test_clearance_is_zero_through_the_tool(truth):
+    c, u, w, v = _tool_frame(truth)
+    assert truth.end_effector_clearance_m(c + 0.02 * w - v, c + 0.02 * w + v) == 0.0
