@@ -109,15 +109,23 @@ def figure5_claims(labs: list[dict], ideal: dict[float, tuple[float, float]] | N
                 f"doubles the static camera's (>= {DOUBLING_THRESHOLD:g}x; {reading})",
                 ("not run" if r is None else f"{r:.2f}x") + context,
                 _verdict(None if r is None else r >= DOUBLING_THRESHOLD)))
+    near = lab_ratios(labs, "los_clearance_mean_m")
     paper_speeds = [v for v in ratios if v in (0.1, 0.2, 0.3, 0.4)]
+    near_speeds = [v for v in near if v in (0.1, 0.2, 0.3, 0.4)]
+    measured = "tip: " + ", ".join(f"{v:g} m/s {ratios[v]:.2f}x" for v in paper_speeds)
+    if all(v in ratios for v in (0.3, 0.4)):
+        measured += (f" (at 0.3-0.4 m/s the tip stays {_gain(ratios, (0.3, 0.4))} farther "
+                     "than static's)")
+    if near_speeds:
+        measured += "; nearest point: " + ", ".join(f"{v:g} m/s {near[v]:.2f}x"
+                                                    for v in near_speeds)
+    trend = [_decreasing([r[v] for v in sp]) for r, sp in ((ratios, paper_speeds),
+                                                          (near, near_speeds)) if len(sp) >= 2]
     out.append(Claim(
         "paper Fig. 5",
-        "as the obstacle gets faster the advantage shrinks (paper / static falls with speed)",
-        ", ".join(f"{v:g} m/s {ratios[v]:.2f}x" for v in paper_speeds)
-        + (f"; at 0.3-0.4 m/s the paper planner is {_gain(ratios, (0.3, 0.4))} farther than "
-           "static" if all(v in ratios for v in (0.3, 0.4)) else ""),
-        _verdict(_decreasing([ratios[v] for v in paper_speeds]) if len(paper_speeds) >= 2
-                 else None)))
+        "as the obstacle gets faster the advantage shrinks (paper / static falls with speed, "
+        "under each reading)",
+        measured, _verdict(all(trend) if trend else None)))
     vis = {v: (t["paper"]["visible_fraction_min"], t["static"]["visible_fraction_min"])
            for v, t in sorted(table.items()) if "paper" in t and "static" in t}
     out.append(Claim(

@@ -47,8 +47,10 @@ def test_faster_obstacles_doing_better_fails_the_third_claim():
 
 
 def test_figure5_claims_judge_each_target():
-    labs = [_lab(0.1, 33.0, 70.0), _lab(0.15, 33.0, 50.0), _lab(0.2, 33.0, 45.0),
-            _lab(0.3, 33.0, 40.0), _lab(0.4, 33.0, 37.0)]
+    labs = [_lab(0.1, 33.0, 70.0, clearance_mm=(8.0, 60.0)), _lab(0.15, 33.0, 50.0),
+            _lab(0.2, 33.0, 45.0, clearance_mm=(8.0, 30.0)),
+            _lab(0.3, 33.0, 40.0, clearance_mm=(8.0, 20.0)),
+            _lab(0.4, 33.0, 37.0, clearance_mm=(8.0, 12.0))]
     out = claims.figure5_claims(labs, ideal={0.15: (1.4, 1.7)})
     tip = {c.claim.split(" the ")[0]: c for c in out if "tool tip" in c.claim}
     near = {c.claim.split(" the ")[0]: c for c in out if "nearest point" in c.claim}
@@ -70,6 +72,14 @@ def test_figure5_claims_judge_each_target():
 def test_figure5_failures_are_reported(change, index):
     labs = [_lab(0.1, 33.0, 70.0, **change), _lab(0.4, 33.0, 37.0)]
     assert claims.figure5_claims(labs)[index].verdict == claims.FAILS
+
+
+def test_the_trend_must_hold_under_both_readings():
+    labs = [_lab(0.1, 33.0, 70.0, clearance_mm=(8.0, 20.0)),
+            _lab(0.4, 33.0, 37.0, clearance_mm=(8.0, 30.0))]  # tip shrinks, nearest grows
+    c = claims.figure5_claims(labs)[4]
+    assert c.verdict == claims.FAILS
+    assert "nearest point: 0.1 m/s 2.50x, 0.4 m/s 3.75x" in c.measured
 
 
 def test_missing_speeds_are_not_measured():
