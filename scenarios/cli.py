@@ -26,6 +26,7 @@ SCENARIO_MODULES = (
     "scenarios.paper_sim_cli",
     "scenarios.handguide",
     "scenarios.lab",
+    "scenarios.lab_ideal",
     "scenarios.sweep",
     "scenarios.reproduce",
 )

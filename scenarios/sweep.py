@@ -43,7 +43,7 @@ AXES = {
     "crossing_offsets_m": "--crossing-offset-m",
     "seeds": "--seed",
 }
-SWEEPABLE = ("lab", "paper-sim", "scene", "handguide", "register")
+SWEEPABLE = ("lab", "lab-ideal", "paper-sim", "scene", "handguide", "register")
 RESULT_FIELDS = ("run_id", "status", "error", "run_wall_time_s", "run_pid")
 
 

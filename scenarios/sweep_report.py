@@ -7,7 +7,8 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
-DEFAULT_METRIC = {"lab": "los_distance_mean_m", "paper-sim": "reduction",
+DEFAULT_METRIC = {"lab": "los_distance_mean_m", "lab-ideal": "ratio",
+                  "paper-sim": "reduction",
                   "scene": "real_time_factor", "handguide": "camera_rotation_deg",
                   "register": "tre_mm_median"}
 X_CANDIDATES = ("obstacle-speed", "obstacle_speed_mps", "speed_ratio", "crossing-offset-m")

@@ -101,3 +101,44 @@ def test_bad_configuration_names_the_value(field, value, message):
 def test_unknown_planner_lists_the_choices():
     with pytest.raises(ValueError, match="allowed"):
         run_crossing(LabKinematicConfig(), "sideways")
+
+
+def test_lab_ideal_cli_prints_both_planners(capsys):
+    import json
+
+    from scenarios.cli import main
+
+    assert main(["lab-ideal", "--obstacle-speed", "0.1", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    runs = {r["planner"]: r for r in summary["runs"]}
+    assert runs["static"]["ratio"] == 1.0
+    assert runs["paper"]["ratio"] == pytest.approx(
+        compare(LabKinematicConfig(speed_mps=0.1))["paper"]["ratio"])
+
+
+def test_lab_ideal_cli_refuses_a_crossing_beyond_the_camera(capsys):
+    from scenarios.cli import main
+
+    assert main(["lab-ideal", "--crossing-height-m", "1.5"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "regassist lab-ideal: error: crossing_height_m 1.5 is not allowed; allowed: in "
+        "(0, camera_distance_m) [m]")
+
+
+def test_lab_ideal_sweeps_and_a_bad_grid_stops_before_any_run(tmp_path, capsys):
+    import csv
+
+    from scenarios.cli import main
+
+    out = tmp_path / "ideal"
+    assert main(["sweep", "lab-ideal", "--out", str(out), "--obstacle-speeds", "0.1,0.4",
+                 "--json"]) == 0
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert sorted((r["obstacle-speed"], r["planner"]) for r in rows) == [
+        ("0.1", "paper"), ("0.1", "static"), ("0.4", "paper"), ("0.4", "static")]
+    capsys.readouterr()
+    bad = tmp_path / "bad"
+    assert main(["sweep", "lab-ideal", "--out", str(bad), "--grid",
+                 "crossing-height-m=0.25,2.0"]) == 2
+    assert "crossing_height_m 2.0 is not allowed" in capsys.readouterr().err
+    assert not (bad / "results.csv").exists() or not (bad / "results.csv").read_text().strip()
