@@ -380,7 +380,8 @@ def run(args: argparse.Namespace) -> dict:
         if not interrupted:
             from scenarios import sweep_report
 
-            figure = sweep_report.write(out, table.rows, args.target, args.metric)
+            figure = sweep_report.write(out, table.rows, args.target, args.metric,
+                                        swept=[o.lstrip("-") for o, _ in runs[0].params])
     finally:
         if pool is not None and not interrupted:
             pool.shutdown(wait=True)

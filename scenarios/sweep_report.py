@@ -1,5 +1,6 @@
 """The end of a sweep: a summary table and a plot of a metric against obstacle speed, one line per
-planner, with the spread over seeds (min–max band around the mean)."""
+planner, with the spread over the other swept options, e.g. seeds (min–max band around the
+mean)."""
 
 from __future__ import annotations
 
@@ -36,16 +37,20 @@ def aggregate(rows: list[dict], x_key: str, metric: str) -> dict[str, list[tuple
             for g, d in sorted(groups.items())}
 
 
-def write(out: Path, rows: list[dict], scenario: str, metric: str | None) -> Path | None:
+def write(out: Path, rows: list[dict], scenario: str, metric: str | None,
+          swept: list[str] | None = None) -> Path | None:
     """Write ``summary.txt`` and ``metric_vs_<x>.png``; return the figure path (None if there
-    is nothing numeric to plot or matplotlib is missing)."""
+    is nothing numeric to plot or matplotlib is missing). ``swept``: the grid's option names
+    (without dashes), to say what the spread is over."""
     metric = metric or DEFAULT_METRIC.get(scenario, "")
     keys = set().union(*(r.keys() for r in rows)) if rows else set()
     x_key = next((k for k in X_CANDIDATES if k in keys), None)
     if not metric or metric not in keys or x_key is None:
         return None
     agg = aggregate(rows, x_key, metric)
-    lines = [f"{metric} against {x_key} (mean [min, max] over seeds, n runs)"]
+    others = [a for a in (swept or []) if a not in (x_key, "planners", "planner")]
+    over = ", ".join(others) if others else "runs"
+    lines = [f"{metric} against {x_key} (mean [min, max] over {over}; n runs)"]
     for group, pts in agg.items():
         for x, mean, lo, hi, n in pts:
             lines.append(f"  {group:10s} {x_key}={x:<8g} {mean:10.4g} [{lo:.4g}, {hi:.4g}] n={n}")
@@ -66,7 +71,7 @@ def write(out: Path, rows: list[dict], scenario: str, metric: str | None) -> Pat
         ax.fill_between(xs, [p[2] for p in pts], [p[3] for p in pts], alpha=0.2)
     ax.set_xlabel(x_key)
     ax.set_ylabel(metric)
-    ax.set_title(f"{scenario}: {metric}")
+    ax.set_title(f"{scenario}: {metric}" + (f" (band: {over})" if others else ""))
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()

@@ -132,10 +132,13 @@ def test_lab_ideal_sweeps_and_a_bad_grid_stops_before_any_run(tmp_path, capsys):
 
     out = tmp_path / "ideal"
     assert main(["sweep", "lab-ideal", "--out", str(out), "--obstacle-speeds", "0.1,0.4",
-                 "--json"]) == 0
+                 "--grid", "reaction-delay-s=0,0.03", "--json"]) == 0
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert sorted((r["obstacle-speed"], r["planner"]) for r in rows) == [
-        ("0.1", "paper"), ("0.1", "static"), ("0.4", "paper"), ("0.4", "static")]
+        ("0.1", "paper")] * 2 + [("0.1", "static")] * 2 + [("0.4", "paper")] * 2 + [
+        ("0.4", "static")] * 2
+    assert (out / "summary.txt").read_text().splitlines()[0] == (
+        "ratio against obstacle-speed (mean [min, max] over reaction-delay-s; n runs)")
     capsys.readouterr()
     bad = tmp_path / "bad"
     assert main(["sweep", "lab-ideal", "--out", str(bad), "--grid",
