@@ -8,6 +8,7 @@ in each claim's text; nothing here knows the expected outcome.
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -37,21 +38,23 @@ def figure3_claims(cases: list[dict]) -> list[Claim]:
         by_ratio[float(c["speed_ratio"])][float(c["offset_deg"])] = float(c["reduction"])
     out = []
     slow = {r: by_ratio[r] for r in (1.2, 1.5) if r in by_ratio}
+    both = len(slow) == 2  # the claims name both ratios: judged only when both were run
+    missing = "" if both else " (not all of 1.2x, 1.5x run)"
     misses = [f"{r:g}x at {o:g} deg: {v:.3f}" for r, d in slow.items() for o, v in d.items()
               if v <= 2 / 3]
     out.append(Claim(
         "paper Fig. 3",
         "at 1.2x and 1.5x the camera's speed, penetration of the cone is reduced by more than 2/3",
         "; ".join(f"{r:g}x: {min(d.values()):.3f}-{max(d.values()):.3f}" for r, d in slow.items())
-        + (f" (not above 2/3: {', '.join(misses)})" if misses else ""),
-        _verdict(not misses if slow else None)))
+        + (f" (not above 2/3: {', '.join(misses)})" if misses else "") + missing,
+        _verdict(not misses if both else None)))
     offs = {r: max(d.items()) for r, d in slow.items() if d}
     out.append(Claim(
         "paper Fig. 3",
         "almost entirely effective when the obstacle crosses the cone away from its axis "
         "(reduction >= 0.9 at the largest offset, 1.2x and 1.5x)",
-        "; ".join(f"{r:g}x at {o:g} deg: {v:.3f}" for r, (o, v) in offs.items()),
-        _verdict(all(v >= 0.9 for _, v in offs.values()) if offs else None)))
+        "; ".join(f"{r:g}x at {o:g} deg: {v:.3f}" for r, (o, v) in offs.items()) + missing,
+        _verdict(all(v >= 0.9 for _, v in offs.values()) if both else None)))
     means = {r: sum(d.values()) / len(d) for r, d in sorted(by_ratio.items()) if d}
     fast = [means[r] for r in means if r >= 2]
     slow_means = [means[r] for r in means if r < 2]
@@ -80,12 +83,17 @@ DISTANCE_METRICS = {
 
 
 def lab_ratios(labs: Iterable[dict], metric: str = "los_distance_mean_m") -> dict[float, float]:
-    """{speed [m/s]: paper / static mean of ``metric``} over the runs that have both."""
+    """{speed [m/s]: paper / static mean of ``metric``} over the runs that measured it in both
+    (``inf`` when only the static mean is 0: the tool cut its line of sight throughout)."""
     out = {}
     for v, runs in sorted(_lab_table(labs).items()):
-        if "paper" in runs and "static" in runs and runs["static"].get(metric) \
-                and runs["paper"].get(metric) is not None:
-            out[v] = runs["paper"][metric] / runs["static"][metric]
+        p, s = (runs.get(k, {}).get(metric) for k in ("paper", "static"))
+        if p is None or s is None or not (math.isfinite(p) and math.isfinite(s)):
+            continue
+        if s > 0:
+            out[v] = p / s
+        elif p > 0:
+            out[v] = math.inf
     return out
 
 
@@ -99,6 +107,7 @@ def figure5_claims(labs: list[dict], ideal: dict[float, tuple[float, float]] | N
     for v in SLOW_SPEEDS_MPS:
         for metric, reading in DISTANCE_METRICS.items():
             r = lab_ratios(labs, metric).get(v)
+            absent = "not run" if v not in table else "not measured"
             context = ""
             if ideal and v in ideal and metric == "los_distance_mean_m":
                 lo, hi = ideal[v]
@@ -107,7 +116,7 @@ def figure5_claims(labs: list[dict], ideal: dict[float, tuple[float, float]] | N
                 "paper Fig. 5" if v == 0.1 else "issue 6",
                 f"at {v:g} m/s the paper planner's mean distance to the line of sight almost "
                 f"doubles the static camera's (>= {DOUBLING_THRESHOLD:g}x; {reading})",
-                ("not run" if r is None else f"{r:.2f}x") + context,
+                (absent if r is None else f"{r:.2f}x") + context,
                 _verdict(None if r is None else r >= DOUBLING_THRESHOLD)))
     near = lab_ratios(labs, "los_clearance_mean_m")
     paper_speeds = [v for v in ratios if v in (0.1, 0.2, 0.3, 0.4)]
@@ -119,15 +128,20 @@ def figure5_claims(labs: list[dict], ideal: dict[float, tuple[float, float]] | N
     if near_speeds:
         measured += "; nearest point: " + ", ".join(f"{v:g} m/s {near[v]:.2f}x"
                                                     for v in near_speeds)
-    trend = [_decreasing([r[v] for v in sp]) for r, sp in ((ratios, paper_speeds),
-                                                          (near, near_speeds)) if len(sp) >= 2]
+    if len(near_speeds) < 2:
+        measured += "; nearest point: not measured at two speeds"
+    judged = len(paper_speeds) >= 2 and len(near_speeds) >= 2
     out.append(Claim(
         "paper Fig. 5",
         "as the obstacle gets faster the advantage shrinks (paper / static falls with speed, "
         "under each reading)",
-        measured, _verdict(all(trend) if trend else None)))
+        measured, _verdict(_decreasing([ratios[v] for v in paper_speeds])
+                           and _decreasing([near[v] for v in near_speeds]) if judged else None)))
     vis = {v: (t["paper"]["visible_fraction_min"], t["static"]["visible_fraction_min"])
-           for v, t in sorted(table.items()) if "paper" in t and "static" in t}
+           for v, t in sorted(table.items()) if "paper" in t and "static" in t
+           and all(isinstance(x, (int, float)) and math.isfinite(x)
+                   for x in (t["paper"]["visible_fraction_min"],
+                             t["static"]["visible_fraction_min"]))}
     out.append(Claim(
         "issue 6",
         "the paper planner's minimum visible fraction of the bone exceeds static's",

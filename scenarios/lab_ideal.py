@@ -31,13 +31,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
 
 
+# The model's fields as this command's options (errors name what the user typed).
+OPTIONS = {"speed_mps": "--obstacle-speed", "crossing_height_m": "--crossing-height-m",
+           "crossing_offset_m": "--crossing-offset-m", "camera_distance_m": "--camera-distance-m",
+           "camera_speed_dps": "--camera-speed-dps", "reaction_delay_s": "--reaction-delay-s"}
+
+
 def config(args: argparse.Namespace):
     from scenarios.lab_kinematic import LabKinematicConfig
 
-    return LabKinematicConfig(
-        speed_mps=args.obstacle_speed, crossing_height_m=args.crossing_height_m,
-        crossing_offset_m=args.crossing_offset_m, camera_distance_m=args.camera_distance_m,
-        camera_speed_dps=args.camera_speed_dps, reaction_delay_s=args.reaction_delay_s)
+    try:
+        return LabKinematicConfig(
+            speed_mps=args.obstacle_speed, crossing_height_m=args.crossing_height_m,
+            crossing_offset_m=args.crossing_offset_m, camera_distance_m=args.camera_distance_m,
+            camera_speed_dps=args.camera_speed_dps, reaction_delay_s=args.reaction_delay_s)
+    except ValueError as err:
+        message = str(err)
+        for field, option in OPTIONS.items():
+            message = message.replace(field, option)
+        raise ValueError(message) from None
 
 
 def validate(args: argparse.Namespace) -> None:

@@ -18,8 +18,12 @@ mode of the paper simulation does for Figure 3:
 - the metrics are the lab's: the tip's distance to the line of sight (target to camera),
   averaged while the tip is within one cone radius of the crossing point.
 
-So ``los_distance_mean_m`` here bounds what the lab's measured run can reach with the same
-planner: perception delay, the IK and the arm only lose from it.
+It is ideal in what the planner knows and in how the camera moves, not an upper bound of the
+lab: the outcome depends on when the planner first reacts, in both directions (at 0.15 m/s a
+zero-offset crossing is nearly head-on and eq. 2's rotation axis is set by a small residual;
+there 0 ms of delay gave 1.40x and 20-30 ms 1.72x). :func:`paper_ratio_range` therefore reports a
+range over delays. The lab's tool also tilts a few degrees during its crossing; here it hangs
+straight down.
 """
 
 from __future__ import annotations
@@ -193,7 +197,8 @@ def compare(cfg: LabKinematicConfig, planners: tuple[str, ...] = ("static", "pap
             for p, c in runs.items()}
 
 
-FRAME_DELAYS_S = (0.0, 1 / 30, 2 / 30, 3 / 30)  # zero to three depth frames at 30 Hz
+# Reaction delays for the ranges: 0-100 ms (three depth frames at 30 Hz) in 10 ms steps.
+FRAME_DELAYS_S = tuple(round(0.01 * k, 3) for k in range(11))
 
 
 def paper_ratio_range(speed_mps: float, delays_s: tuple[float, ...] = FRAME_DELAYS_S,

@@ -7,7 +7,7 @@
    four-panel figure like Figure 5; ``--extra-speeds`` (0.15 m/s, where the issue sets its
    doubling target) are run too, for the tables, not the figure.
 3. The lab crossing with an ideal camera (:mod:`scenarios.lab_kinematic`) at the same speeds,
-   for reaction delays of 0-3 depth frames: what the planner itself allows, without the arm.
+   for reaction delays of 0-100 ms: what the planner itself gives, without the arm.
 
 Everything goes under ``--out``: the figures, each run's summary and recording, and
 ``REPORT.md`` with the numbers these runs produced and, for each of the paper's claims and the
@@ -127,6 +127,10 @@ def build_lab_namespace(lab_argv: list[str]) -> argparse.Namespace:
     return ns
 
 
+def _num(v: float | None) -> str:
+    return "" if v is None else f"{v:.2f}"
+
+
 def write_report(out: Path, fig3: dict, robot: dict | None, labs: list[dict],
                  ideal: dict[float, tuple[float, float]] | None = None,
                  ideal_delays_s: tuple[float, ...] = ()) -> Path:
@@ -169,19 +173,21 @@ def write_report(out: Path, fig3: dict, robot: dict | None, labs: list[dict],
                 f"| {v:g} | {r['planner']} | "
                 f"{'' if los is None else f'{los * 1e3:.1f}'} | "
                 f"{'' if near is None else f'{near * 1e3:.1f}'} | {r['angle_min_deg']:.2f} | "
-                f"{r['visible_fraction_min']:.2f} | {r['registration_error_mm_median']:.2f} / "
-                f"{r['registration_error_mm_max']:.2f} | {r['arm_contacts']} |")
+                f"{r['visible_fraction_min']:.2f} | {_num(r['registration_error_mm_median'])} / "
+                f"{_num(r['registration_error_mm_max'])} | {r['arm_contacts']} |")
         if v in ratios:
             near = f"{near_ratios[v]:.2f}x" if v in near_ratios else ""
             lines.append(f"|  | paper / static | {ratios[v]:.2f}x | {near} | | | | |")
     if ideal:
-        delays = ", ".join(f"{d * 1e3:.0f}" for d in ideal_delays_s)
+        delays = (f"{min(ideal_delays_s) * 1e3:.0f}-{max(ideal_delays_s) * 1e3:.0f} ms "
+                  f"({len(ideal_delays_s)} values)") if ideal_delays_s else "one delay"
         lines += ["", "## The same crossing with an ideal camera", "",
                   "`scenarios.lab_kinematic`: the lab's geometry and planner, the exact tool "
                   "point, the camera turning at exactly its speed, no arm; range over reaction "
-                  f"delays of {delays} ms: what the planner's rule allows in this geometry. "
-                  "Where the lab's measured ratio falls below it, perception, the IK and the "
-                  "arm cost the difference.", "",
+                  f"delays of {delays}: what the planner's rule gives in this geometry with "
+                  "perfect knowledge and motion (not a bound: the outcome depends on when it "
+                  "first reacts). Where the lab's measured ratio falls below it, perception, "
+                  "the IK and the arm cost the difference.", "",
                   "| speed [m/s] | lab, measured (tip) | ideal camera (tip) |", "|---|---|---|"]
         for v, (lo, hi) in sorted(ideal.items()):
             meas = f"{ratios[v]:.2f}x" if v in ratios else ""

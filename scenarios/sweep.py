@@ -29,6 +29,7 @@ import threading
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -355,6 +356,7 @@ def run(args: argparse.Namespace) -> dict:
     progress = Progress(len(runs), len(runs) - len(todo))
     t0 = time.perf_counter()
     interrupted = False
+    closer = None
     try:
         _prepare(todo)
         for r, result in _execute(todo, out, args, pool, n_workers):
@@ -369,10 +371,15 @@ def run(args: argparse.Namespace) -> dict:
         interrupted = True
     finally:
         progress.close()
-        if pool is not None:
-            # Let the workers exit (~0.5 s each: GL, Open3D and interpreter teardown) while the
-            # tables and the report are written; they are joined below.
+        if pool is not None and interrupted:
             pool.shutdown(wait=False, cancel_futures=True)
+        elif pool is not None:
+            # The workers' exit (~0.5 s each: GL, Open3D and interpreter teardown) runs on a
+            # thread while the tables and the report are written; joined below (a non-daemon
+            # thread, so an error here still waits for them before the interpreter exits).
+            closer = threading.Thread(target=pool.shutdown,
+                                      kwargs={"wait": True, "cancel_futures": True})
+            closer.start()
     try:
         parquet = table.write_parquet()
         failed = sorted({r["run_id"] for r in table.rows if r.get("status") != "ok"})
@@ -383,8 +390,8 @@ def run(args: argparse.Namespace) -> dict:
             figure = sweep_report.write(out, table.rows, args.target, args.metric,
                                         swept=[o.lstrip("-") for o, _ in runs[0].params])
     finally:
-        if pool is not None and not interrupted:
-            pool.shutdown(wait=True)
+        if closer is not None:
+            closer.join()
     summary = {
         "scenario": args.target, "runs_total": len(runs), "runs_skipped": len(runs) - len(todo),
         "runs_failed": len(failed), "failed": failed, "interrupted": interrupted,
@@ -454,9 +461,10 @@ def _execute_local(todo: list[Run], out: Path, pool: ProcessPoolExecutor, n_work
                       "wall_time_s": 0.0, "pid": os.getpid()}
         lane.put((r, result))  # always: the coordinator waits for this lane
 
+    broken = False  # a worker died (killed, out of memory, crashed in native code)
     try:
         while order or futures or lane_busy:
-            while order and len(futures) < n_workers:
+            while order and len(futures) < n_workers and not broken:
                 r = order.pop()
                 futures[pool.submit(run_one, r.argv, str(out / "runs" / r.run_id))] = r
             if order and not lane_busy:
@@ -465,7 +473,18 @@ def _execute_local(todo: list[Run], out: Path, pool: ProcessPoolExecutor, n_work
             if futures:
                 done, _ = wait(futures, timeout=0.1, return_when=FIRST_COMPLETED)
                 for fut in done:
-                    yield futures.pop(fut), fut.result()
+                    r = futures.pop(fut)
+                    try:
+                        result = fut.result()
+                    except BrokenProcessPool:
+                        # The pool is unusable from now on: this lane's runs fail (a re-run
+                        # with the same --out retries them), the rest go to this process.
+                        broken = True
+                        result = {"status": "failed", "summary": {}, "wall_time_s": 0.0,
+                                  "pid": None, "error": "BrokenProcessPool: a worker process "
+                                  "died during this run or before it started; re-run the "
+                                  "sweep with the same --out to retry it"}
+                    yield r, result
             try:
                 item = lane.get(timeout=0.0 if futures else 0.1)
             except queue.Empty:
@@ -494,7 +513,14 @@ def _execute_ray(todo: list[Run], out: Path, args: argparse.Namespace):
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1)
             for ref in ready:
-                yield refs.pop(ref), ray.get(ref)
+                r = refs.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except ray.exceptions.RayError as err:  # the task's worker died, or Ray did
+                    result = {"status": "failed", "summary": {}, "wall_time_s": 0.0,
+                              "pid": None, "error": f"{type(err).__name__}: "
+                              f"{(str(err).splitlines() or [''])[0]}"}
+                yield r, result
     finally:
         if started:
             ray.shutdown()

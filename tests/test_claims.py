@@ -91,3 +91,41 @@ def test_missing_speeds_are_not_measured():
 def test_markdown_has_a_row_per_claim():
     rows = claims.markdown(claims.figure5_claims([_lab(0.4, 33.0, 37.0)]))
     assert rows[0] == "| source | claim | measured | verdict |" and len(rows) == 2 + 8
+
+
+def test_figure3_with_only_one_slow_ratio_is_not_judged():
+    only_12 = {k: v for k, v in GOOD_FIG3.items() if k[0] != 1.5}
+    first, second, _ = claims.figure3_claims(_cases(only_12))
+    assert first.verdict == second.verdict == claims.UNMEASURED
+    assert first.measured.endswith("(not all of 1.2x, 1.5x run)")
+
+
+def test_a_weak_off_axis_case_fails_the_second_claim():
+    c = claims.figure3_claims(_cases({**GOOD_FIG3, (1.5, 10.0): 0.85}))[1]
+    assert c.verdict == claims.FAILS and "1.5x at 10 deg: 0.850" in c.measured
+
+
+def test_a_static_clearance_of_zero_is_an_unbounded_ratio():
+    labs = [_lab(0.1, 33.0, 70.0, clearance_mm=(0.0, 40.0))]
+    assert claims.lab_ratios(labs, "los_clearance_mean_m") == {0.1: float("inf")}
+    near = [c for c in claims.figure5_claims(labs) if "nearest point" in c.claim][0]
+    assert near.verdict == claims.HOLDS
+
+
+def test_a_run_without_the_metric_is_not_measured_rather_than_not_run():
+    lab = _lab(0.1, 33.0, 70.0)
+    for r in lab["runs"]:
+        r["los_clearance_mean_m"] = None
+    out = claims.figure5_claims([lab, _lab(0.4, 33.0, 37.0)])
+    assert out[1].measured == "not measured" and out[1].verdict == claims.UNMEASURED
+    assert out[4].verdict == claims.UNMEASURED  # the nearest-point trend lacks a speed
+    assert "nearest point: not measured at two speeds" in out[4].measured
+
+
+@pytest.mark.parametrize("change", [{"err": (1.0, 5.5)}, {"violations": 1}])
+def test_a_large_error_or_a_limit_violation_fails(change):
+    labs = [_lab(0.1, 33.0, 70.0, err=change.get("err", (0.8, 1.4)))]
+    if "violations" in change:
+        labs[0]["runs"][1]["joint_limit_violations"] = change["violations"]
+    index = 6 if "err" in change else 7
+    assert claims.figure5_claims(labs)[index].verdict == claims.FAILS

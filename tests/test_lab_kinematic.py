@@ -121,8 +121,8 @@ def test_lab_ideal_cli_refuses_a_crossing_beyond_the_camera(capsys):
 
     assert main(["lab-ideal", "--crossing-height-m", "1.5"]) == 2
     assert capsys.readouterr().err.strip() == (
-        "regassist lab-ideal: error: crossing_height_m 1.5 is not allowed; allowed: in "
-        "(0, camera_distance_m) [m]")
+        "regassist lab-ideal: error: --crossing-height-m 1.5 is not allowed; allowed: in "
+        "(0, --camera-distance-m) [m]")
 
 
 def test_lab_ideal_sweeps_and_a_bad_grid_stops_before_any_run(tmp_path, capsys):
@@ -143,5 +143,5 @@ def test_lab_ideal_sweeps_and_a_bad_grid_stops_before_any_run(tmp_path, capsys):
     bad = tmp_path / "bad"
     assert main(["sweep", "lab-ideal", "--out", str(bad), "--grid",
                  "crossing-height-m=0.25,2.0"]) == 2
-    assert "crossing_height_m 2.0 is not allowed" in capsys.readouterr().err
+    assert "--crossing-height-m 2.0 is not allowed" in capsys.readouterr().err
     assert not (bad / "results.csv").exists() or not (bad / "results.csv").read_text().strip()

@@ -3,6 +3,7 @@
 import csv
 import importlib.util
 import json
+import sys
 
 import pytest
 
@@ -152,3 +153,55 @@ def test_ctrl_c_keeps_finished_rows_and_the_sweep_resumes(tmp_path, jobs):
     summary = json.loads(finished.stdout)
     assert summary["runs_skipped"] == len(done)
     assert sorted(r["seed"] for r in _rows(csv_path)) == [str(i) for i in range(6)]
+
+
+def _spawned_workers(pid: int) -> list[int]:
+    """Child processes of ``pid`` that are multiprocessing workers (not its resource tracker)."""
+    from pathlib import Path
+
+    kids = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        for child in (task / "children").read_text().split():
+            cmd = Path(f"/proc/{child}/cmdline").read_bytes().replace(b"\0", b" ")
+            if b"spawn_main" in cmd and b"resource_tracker" not in cmd:
+                kids.append(int(child))
+    return kids
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_killed_worker_fails_its_run_and_the_sweep_goes_on(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import time
+
+    out = tmp_path / "sweep"
+    argv = [sys.executable, "-m", "scenarios", "sweep", "scene", "--out", str(out), "--seeds",
+            "0,1,2,3", "--jobs", "2", "--json", "--", "--duration", "20", "--resolution",
+            "320x240"]
+    proc = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        deadline = time.monotonic() + 300
+        # Both lanes have started a run once two run folders exist; then kill the worker.
+        while time.monotonic() < deadline:
+            runs = list((out / "runs").glob("*")) if (out / "runs").exists() else []
+            workers = _spawned_workers(proc.pid) if proc.poll() is None else []
+            if len(runs) >= 2 and workers:
+                os.kill(workers[0], signal.SIGKILL)
+                break
+            time.sleep(0.05)
+        else:
+            pytest.fail("the sweep never had both lanes busy")
+        stdout, stderr = proc.communicate(timeout=600)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, stderr
+    summary = json.loads(stdout)
+    rows = _rows(out / "results.csv")
+    failed = [r for r in rows if r["status"] == "failed"]
+    assert summary["runs_failed"] == len(failed) == 1
+    assert failed[0]["error"].startswith("BrokenProcessPool: a worker process died")
+    assert sorted(r["status"] for r in rows) == ["failed", "ok", "ok", "ok"]
+    assert {r["run_pid"] for r in rows if r["status"] == "ok"} == {str(proc.pid)}

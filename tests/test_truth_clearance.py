@@ -73,3 +73,21 @@ def test_clearance_is_the_tool_sphere_gap(truth):
 def test_clearance_is_zero_through_the_tool(truth):
     c, u, w, v = _tool_frame(truth)
     assert truth.end_effector_clearance_m(c + 0.02 * w - v, c + 0.02 * w + v) == 0.0
+
+
+def test_clearance_past_the_tool_stem(truth):
+    # 0.07 m up the tool from the sphere's centre is the middle of its 15 mm stem: a line 0.05 m
+    # beside it clears the stem by 0.035 m and the sphere by hypot(0.07, 0.05) - 0.04.
+    c, u, w, v = _tool_frame(truth)
+    p = c - 0.07 * u + 0.05 * w
+    assert truth.end_effector_clearance_m(p - v, p + v) == pytest.approx(0.035, abs=1e-9)
+
+
+def test_clearance_without_an_lwr4_is_none():
+    import sim  # noqa: F401
+    from sim.scene import SceneConfig, build_scene
+    from sim.simulation import Simulation
+    from sim.truth import GroundTruth
+
+    t = GroundTruth(Simulation(build_scene(SceneConfig(with_lwr4=False))))
+    assert t.end_effector_clearance_m(np.zeros(3), np.ones(3)) is None
