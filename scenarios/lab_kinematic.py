@@ -21,7 +21,7 @@ mode of the paper simulation does for Figure 3:
 It is ideal in what the planner knows and in how the camera moves, not an upper bound of the
 lab: the outcome depends on when the planner first reacts, in both directions (at 0.15 m/s a
 zero-offset crossing is nearly head-on and eq. 2's rotation axis is set by a small residual;
-there 0 ms of delay gave 1.40x and 20-30 ms 1.72x). :func:`paper_ratio_range` therefore reports a
+there 0 ms of delay gave 1.40x and 25 ms 1.72x). :func:`paper_ratio_range` therefore reports a
 range over delays. The lab's tool also tilts a few degrees during its crossing; here it hangs
 straight down.
 """
@@ -198,10 +198,10 @@ def compare(cfg: LabKinematicConfig, planners: tuple[str, ...] = ("static", "pap
 
 
 # Reaction delays for the ranges: 0-100 ms (three depth frames at 30 Hz) in 10 ms steps.
-FRAME_DELAYS_S = tuple(round(0.01 * k, 3) for k in range(11))
+REACTION_DELAYS_S = tuple(round(0.01 * k, 3) for k in range(11))
 
 
-def paper_ratio_range(speed_mps: float, delays_s: tuple[float, ...] = FRAME_DELAYS_S,
+def paper_ratio_range(speed_mps: float, delays_s: tuple[float, ...] = REACTION_DELAYS_S,
                       planner: str = "paper", **overrides) -> tuple[float, float]:
     """(min, max) over ``delays_s`` of ``planner``'s mean LOS distance over static's [-]."""
     base = run_crossing(LabKinematicConfig(speed_mps=speed_mps, **overrides), "static")

@@ -111,10 +111,10 @@ def run(args: argparse.Namespace) -> dict:
                              out / "figure5.png")
     for s in labs:
         (out / f"lab_{s['obstacle_speed_mps']:g}mps.json").write_text(json.dumps(s, default=str))
-    from scenarios.lab_kinematic import FRAME_DELAYS_S, paper_ratio_range
+    from scenarios.lab_kinematic import REACTION_DELAYS_S, paper_ratio_range
 
     ideal = {s["obstacle_speed_mps"]: paper_ratio_range(s["obstacle_speed_mps"]) for s in labs}
-    report = write_report(out, fig3, robot, labs, ideal, FRAME_DELAYS_S)
+    report = write_report(out, fig3, robot, labs, ideal, REACTION_DELAYS_S)
     return {"scenario": NAME, "out": str(out), "figure3": str(out / "figure3.png"),
             "figure5": str(fig5), "report": str(report), "lab_runs": len(labs),
             "wall_time_s": time.perf_counter() - t0}
