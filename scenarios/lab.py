@@ -44,9 +44,12 @@ from scenarios import common
 
 NAME = "lab"
 HELP = "the paper's lab experiment: register, track, watch the cone, escape the LWR4+"
-PLOTS = ["los_distance_m", "angle_ab_deg", "visible_fraction", "registration_error_mm"]
-# Plots shown in another's view: the end-effector's nearest-point distance beside the tip's.
-PLOTS_WITH = {"los_distance_m": ("los_clearance_m",)}
+PLOTS = ["los_distance_m", "angle_ab_deg", "visible_fraction", "registration_error_mm",
+         "obstacle_detected"]
+# Plots shown in another's view: the end-effector's nearest-point distance beside the tip's;
+# the cone watch's detection (0/1) beside the truth (any LWR4+ geom in the cone) and tracking.
+PLOTS_WITH = {"los_distance_m": ("los_clearance_m",),
+              "obstacle_detected": ("obstacle_in_cone_truth", "tracking")}
 DEFAULT_HANDEYE = common.DEFAULT_OUT_DIR / "handeye.json"
 TRE_VERTICES = 2000
 
@@ -509,6 +512,11 @@ def _record_plots(rec, run: PlannerRun, prefix: str) -> None:
               f"{prefix}registration_error_mm": s.reg_err_mm[-1]}
     if s.visible:
         values[f"{prefix}visible_fraction"] = s.visible[-1]
+    obs, tr = run.last_obs, run.truth
+    values[f"{prefix}obstacle_detected"] = float(obs is not None and obs.present)
+    values[f"{prefix}obstacle_in_cone_truth"] = float(run._obstacle_in_cone_truth(
+        tr.target_world_m, tr.T_world_cam[:3, 3]))
+    values[f"{prefix}tracking"] = float(run.T_cb is not None)
     rec.log_scalars(run.sim.time_s, **{k: v for k, v in values.items() if math.isfinite(v)})
 
 

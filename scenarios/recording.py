@@ -286,7 +286,8 @@ def _lab_layout(
     )
     return rrb.Blueprint(
         rrb.Horizontal(scene, right, column_shares=list(column_shares)),
-        rrb.TimePanel(timeline=TIMELINE),
+        # Collapsed: the play bar stays, the streams tree gives its height to the plots.
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
         collapse_panels=True,
     )
 
