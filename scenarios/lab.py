@@ -368,28 +368,6 @@ class PlannerRun:
         cmd = self.orbit.command(q, omega, self.target_est)
         self.sim.command_velocities("iiwa", cmd.qdot_rad_s)
 
-    def _obstacle_in_cone_truth(self, target: np.ndarray, cam: np.ndarray) -> bool:
-        """Is any part of the LWR4+ inside the true cone now? Each collision geom is sampled
-        at 5 points along its axis and widened by its radius (conservative)."""
-        a = cam - target
-        la = float(np.linalg.norm(a))
-        geoms = self.truth.obstacle_geoms()
-        s = np.linspace(-1.0, 1.0, 5)
-        pts, radii = [], []
-        for g in geoms:
-            half_len = g.size[1] if g.type in (3, 5) else 0.0  # capsule, cylinder
-            pts.append(g.T_world_geom[:3, 3] + np.outer(s * half_len, g.T_world_geom[:3, 2]))
-            radii.append(np.full(5, g.size[0]))
-        p = np.concatenate(pts) - target
-        r = np.concatenate(radii)
-        lp = np.linalg.norm(p, axis=1)
-        ok = (lp < la) & (lp >= 1e-6)
-        if not ok.any():
-            return False
-        p, r, lp = p[ok], r[ok], lp[ok]
-        ang = np.arccos(np.clip(p @ a / (lp * la), -1.0, 1.0))
-        return bool(np.any(ang - np.arcsin(np.minimum(1.0, r / lp)) < math.radians(15.0)))
-
     def measure(self, frame_tick: bool) -> None:
         """Truth-side metrics for this tick (the costly ones on camera ticks only)."""
         tr, s = self.truth, self.series
@@ -403,7 +381,7 @@ class PlannerRun:
         s.angle_deg.append(_angle_deg(cam - target, tip - target))
         inside = np.linalg.norm(tip - self.crossing_centre) <= self.crossing_radius
         s.in_crossing.append(bool(inside))
-        if self.enter_time_s is None and self._obstacle_in_cone_truth(target, cam):
+        if self.enter_time_s is None and tr.obstacle_in_cone(target, cam):
             self.enter_time_s = self.sim.time_s
         if not frame_tick:
             s.reg_err_mm.append(s.reg_err_mm[-1] if s.reg_err_mm else float("nan"))
@@ -514,7 +492,7 @@ def _record_plots(rec, run: PlannerRun, prefix: str) -> None:
         values[f"{prefix}visible_fraction"] = s.visible[-1]
     obs, tr = run.last_obs, run.truth
     values[f"{prefix}obstacle_detected"] = float(obs is not None and obs.present)
-    values[f"{prefix}obstacle_in_cone_truth"] = float(run._obstacle_in_cone_truth(
+    values[f"{prefix}obstacle_in_cone_truth"] = float(tr.obstacle_in_cone(
         tr.target_world_m, tr.T_world_cam[:3, 3]))
     values[f"{prefix}tracking"] = float(run.T_cb is not None)
     rec.log_scalars(run.sim.time_s, **{k: v for k, v in values.items() if math.isfinite(v)})

@@ -3,6 +3,7 @@ and controllers never do."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -27,19 +28,27 @@ class GeomState:
     T_world_geom: np.ndarray
 
 
-def segment_distance_m(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
+def segment_distance_m(p0, p1, q0, q1) -> float:
     """Shortest distance between the segments p0-p1 and q0-q1 [m] (either may be a point).
 
     Minimises |p0 + s (p1 - p0) - q0 - t (q1 - q0)| over s, t in [0, 1]: the unconstrained
-    optimum clamped to the square, then each edge of the square checked (exact for segments).
+    optimum if it lies in the square, and the best point of each of the square's edges (exact
+    for segments). Plain floats: the lab calls it every control tick.
     """
-    p0, p1, q0, q1 = (np.asarray(v, dtype=float) for v in (p0, p1, q0, q1))
-    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
-    a, e, b = float(d1 @ d1), float(d2 @ d2), float(d1 @ d2)
-    c, f = float(d1 @ r), float(d2 @ r)
+    p0x, p0y, p0z = (float(v) for v in p0)
+    q0x, q0y, q0z = (float(v) for v in q0)
+    d1 = [float(b) - a for a, b in zip((p0x, p0y, p0z), p1, strict=True)]
+    d2 = [float(b) - a for a, b in zip((q0x, q0y, q0z), q1, strict=True)]
+    r = (p0x - q0x, p0y - q0y, p0z - q0z)
+    a = d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2]
+    e = d2[0] * d2[0] + d2[1] * d2[1] + d2[2] * d2[2]
+    b = d1[0] * d2[0] + d1[1] * d2[1] + d1[2] * d2[2]
+    c = d1[0] * r[0] + d1[1] * r[1] + d1[2] * r[2]
+    f = d2[0] * r[0] + d2[1] * r[1] + d2[2] * r[2]
 
     def dist(s: float, t: float) -> float:
-        return float(np.linalg.norm(r + s * d1 - t * d2))
+        x, y, z = (r[i] + s * d1[i] - t * d2[i] for i in range(3))
+        return math.sqrt(x * x + y * y + z * z)
 
     def on_p(t: float) -> float:  # best s for a fixed t
         return 0.0 if a <= 1e-18 else min(1.0, max(0.0, (t * b - c) / a))
@@ -75,6 +84,18 @@ class GroundTruth:
         self._lwr_geom_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}"
                                 for g in self._lwr_geoms]
         self._ee_geoms = [g for g in self._lwr_geoms if names[g] == f"{LWR4_PREFIX}/ee"]
+        self._lwr_geom_ids = np.array(self._lwr_geoms, dtype=int)
+        self._ee_geom_ids = np.array(self._ee_geoms, dtype=int)
+        # (radius, half-length along z) of each: capsules and cylinders (mjtGeom 3, 5) as
+        # capsules, anything else (the tool's sphere) as its bounding sphere.
+        self._ee_shape = [(float(m.geom_size[g, 0]), float(m.geom_size[g, 1]))
+                          if int(m.geom_type[g]) in (3, 5) else (float(m.geom_rbound[g]), 0.0)
+                          for g in self._ee_geoms]
+        # Sample offsets along each geom's axis [m] for the cone test: 5 over a capsule's or a
+        # cylinder's half-length (mjtGeom 3, 5), all at the centre for other shapes.
+        half = np.where(np.isin(m.geom_type[self._lwr_geom_ids], (3, 5)),
+                        m.geom_size[self._lwr_geom_ids, 1], 0.0)
+        self._cone_offsets = half[:, None] * np.linspace(-1.0, 1.0, 5)[None, :]
         roots = [n.split("/")[0] for n in names]
         labels = {r: i for i, r in enumerate(dict.fromkeys(roots))}
         self._geom_body_name = names
@@ -132,18 +153,41 @@ class GroundTruth:
         if not self._ee_geoms:
             return None
         d = self._sim.data
-        m = self._sim.model
-        best = np.inf
-        for g in self._ee_geoms:
-            c = d.geom_xpos[g]
-            gtype, size = int(m.geom_type[g]), m.geom_size[g]
-            if gtype in (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER):
-                axis = d.geom_xmat[g].reshape(3, 3)[:, 2] * size[1]
-                gap = segment_distance_m(p0, p1, c - axis, c + axis) - size[0]
-            else:  # sphere (the tool has no other shapes): its bounding radius
-                gap = segment_distance_m(p0, p1, c, c) - float(m.geom_rbound[g])
-            best = min(best, gap)
-        return max(0.0, float(best))
+        ids = self._ee_geom_ids
+        p0, p1 = [float(v) for v in p0], [float(v) for v in p1]
+        best = math.inf
+        for c, z, (radius, half) in zip(d.geom_xpos[ids].tolist(),
+                                        d.geom_xmat[ids][:, [2, 5, 8]].tolist(),
+                                        self._ee_shape, strict=True):
+            ends = [(ci - half * zi, ci + half * zi) for ci, zi in zip(c, z, strict=True)]
+            q0, q1 = [e[0] for e in ends], [e[1] for e in ends]
+            best = min(best, segment_distance_m(p0, p1, q0, q1) - radius)
+        return max(0.0, best)
+
+    def obstacle_in_cone(self, target_world_m: np.ndarray, camera_world_m: np.ndarray,
+                         half_angle_deg: float = 15.0) -> bool:
+        """Is any part of the LWR4+ inside the cone (apex at the target, axis to the camera,
+        nearer than the camera)? Each collision geom is sampled at 5 points along its axis
+        (capsules, cylinders; other shapes at their centre) and widened by its radius
+        (conservative)."""
+        if not self._lwr_geoms:
+            return False
+        m, d = self._sim.model, self._sim.data
+        ids = self._lwr_geom_ids
+        a = np.asarray(camera_world_m, dtype=float) - target_world_m
+        la = float(np.linalg.norm(a))
+        axis = d.geom_xmat[ids][:, [2, 5, 8]]  # each geom's z axis in world
+        pts = (d.geom_xpos[ids][:, None, :] + self._cone_offsets[:, :, None] * axis[:, None, :]
+               - target_world_m).reshape(-1, 3)
+        r = np.repeat(m.geom_size[ids, 0], self._cone_offsets.shape[1])
+        lp = np.linalg.norm(pts, axis=1)
+        ok = (lp < la) & (lp >= 1e-6)
+        if not ok.any():
+            return False
+        pts, r, lp = pts[ok], r[ok], lp[ok]
+        ang = np.arccos(np.clip(pts @ a / (lp * la), -1.0, 1.0))
+        return bool(np.any(ang - np.arcsin(np.minimum(1.0, r / lp))
+                           < math.radians(half_angle_deg)))
 
     def obstacle_geoms(self) -> list[GeomState]:
         """The obstacle arm's collision geometry, posed in world."""

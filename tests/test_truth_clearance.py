@@ -91,3 +91,47 @@ def test_clearance_without_an_lwr4_is_none():
 
     t = GroundTruth(Simulation(build_scene(SceneConfig(with_lwr4=False))))
     assert t.end_effector_clearance_m(np.zeros(3), np.ones(3)) is None
+
+
+def _in_cone_reference(truth, target, cam, half_deg=15.0):
+    """The test written out per geom and per sample point (what obstacle_in_cone vectorises)."""
+    import math
+
+    a = cam - target
+    for g in truth.obstacle_geoms():
+        half = g.size[1] if g.type in (3, 5) else 0.0
+        for s in np.linspace(-1.0, 1.0, 5):
+            p = g.T_world_geom[:3, 3] + s * half * g.T_world_geom[:3, 2] - target
+            lp = np.linalg.norm(p)
+            if not 1e-6 <= lp < np.linalg.norm(a):
+                continue
+            ang = math.degrees(math.acos(np.clip(p @ a / (lp * np.linalg.norm(a)), -1, 1)))
+            if ang - math.degrees(math.asin(min(1.0, g.size[0] / lp))) < half_deg:
+                return True
+    return False
+
+
+def test_obstacle_in_cone_matches_the_per_geom_reference():
+    import mujoco
+
+    import sim  # noqa: F401
+    from sim.scene import build_scene
+    from sim.simulation import Simulation
+    from sim.truth import GroundTruth
+
+    s = Simulation(build_scene())
+    truth = GroundTruth(s)
+    rng = np.random.default_rng(5)
+    lwr = [j for j in range(s.model.njnt)
+           if mujoco.mj_id2name(s.model, mujoco.mjtObj.mjOBJ_JOINT, j).startswith("lwr4/")]
+    target = truth.target_world_m
+    seen = set()
+    for _ in range(300):
+        for j in lwr:
+            s.data.qpos[s.model.jnt_qposadr[j]] = rng.uniform(-1.5, 1.5)
+        mujoco.mj_kinematics(s.model, s.data)
+        cam = target + rng.normal(size=3) * 0.3 + [0.0, 0.0, 1.0]
+        got = truth.obstacle_in_cone(target, cam)
+        assert got == _in_cone_reference(truth, target, cam)
+        seen.add(got)
+    assert seen == {True, False}  # both answers were exercised
