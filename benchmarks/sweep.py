@@ -11,11 +11,15 @@ sweep runs as a subprocess, so start-up, worker spawning and imports are all ins
 The lab's hand-eye calibration is made once beforehand and shared, as ``regassist sweep lab``
 does. The two sweeps alternate ``--repeat`` times (2) and the speed-up is the ratio of the
 fastest of each: on this shared machine single sweeps of the same grid varied by 10-20 %.
+It also prints where the time goes in those two sweeps: the runs' own wall times (from
+``results.csv``) against the sweeps', i.e. how much slower runs are side by side and what is
+left outside the runs.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import subprocess
 import sys
 import tempfile
@@ -23,12 +27,17 @@ import time
 from pathlib import Path
 
 
-def timed_sweep(out: Path, jobs: int, scenario: str, grid: list[str], extra: list[str]) -> float:
+def timed_sweep(out: Path, jobs: int, scenario: str, grid: list[str],
+                extra: list[str]) -> tuple[float, float]:
+    """(wall time of the whole sweep, sum of its runs' own wall times) [s]."""
     cmd = [sys.executable, "-m", "scenarios", "sweep", scenario, "--out", str(out), *grid,
            "--jobs", str(jobs), "--json", "--", "--resolution", "320x240", *extra]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    with open(out / "results.csv", newline="") as f:
+        runs = {r["run_id"]: float(r["run_wall_time_s"]) for r in csv.DictReader(f)}
+    return wall, sum(runs.values())
 
 
 def main() -> None:
@@ -56,16 +65,25 @@ def main() -> None:
         if args.scenario == "lab":
             grid += ["--obstacle-speeds", args.speeds]
             runs *= len(args.speeds.split(","))
-        times: dict[int, list[float]] = {1: [], 2: []}
+        times: dict[int, list[tuple[float, float]]] = {1: [], 2: []}
         for k in range(args.repeat):
             for jobs in (1, 2):
                 times[jobs].append(timed_sweep(Path(tmp) / f"j{jobs}_{k}", jobs, args.scenario,
                                                grid, extra))
-    t1, t2 = min(times[1]), min(times[2])
-    fmt = lambda ts: ", ".join(f"{t:.1f}" for t in ts)  # noqa: E731
+    (t1, w1), (t2, w2) = min(times[1]), min(times[2])
+    fmt = lambda ts: ", ".join(f"{t:.1f}" for t, _ in ts)  # noqa: E731
     print(f"sweep of {runs} '{args.scenario}' runs at 320x240: --jobs 1 {fmt(times[1])} s, "
           f"--jobs 2 {fmt(times[2])} s; speed-up (fastest of each) {t1 / t2:.2f}x "
           f"(target >= 1.8x)")
+    # Where it goes, from the same two sweeps: the runs' own wall times (results.csv) against
+    # the sweep's. Side by side the runs share caches and memory bandwidth.
+    slow = w2 / w1
+    print(f"  runs' own time: {w1:.1f} s in --jobs 1, {w2:.1f} s in --jobs 2 ({slow:.2f}x: "
+          f"side by side each run took {(slow - 1) * 100:+.0f} %); with that, two perfectly "
+          f"balanced lanes and no serial part would give {2 / slow * t1 / w1:.2f}x")
+    print(f"  outside the runs: {t1 - w1:.1f} s in --jobs 1 (start-up, report, exit), "
+          f"{t2 - w2 / 2:.1f} s in --jobs 2 (the same, the worker's start and the lanes' "
+          "imbalance)")
 
 
 if __name__ == "__main__":
