@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import subprocess
 import sys
 import tempfile
@@ -33,10 +34,16 @@ def timed_sweep(out: Path, jobs: int, scenario: str, grid: list[str],
     cmd = [sys.executable, "-m", "scenarios", "sweep", scenario, "--out", str(out), *grid,
            "--jobs", str(jobs), "--json", "--", "--resolution", "320x240", *extra]
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, capture_output=True)
+    proc = subprocess.run(cmd, check=True, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     with open(out / "results.csv", newline="") as f:
-        runs = {r["run_id"]: float(r["run_wall_time_s"]) for r in csv.DictReader(f)}
+        rows = list(csv.DictReader(f))
+    failed = [r for r in rows if r["status"] != "ok"]
+    if failed or json.loads(proc.stdout.strip().splitlines()[-1])["runs_failed"]:
+        why = failed[0]["error"] if failed else "see its summary"
+        raise SystemExit(f"a run of the --jobs {jobs} sweep failed ({why}); its timing would "
+                         "not compare like with like")
+    runs = {r["run_id"]: float(r["run_wall_time_s"]) for r in rows}
     return wall, sum(runs.values())
 
 
@@ -80,7 +87,8 @@ def main() -> None:
     slow = w2 / w1
     print(f"  runs' own time: {w1:.1f} s in --jobs 1, {w2:.1f} s in --jobs 2 ({slow:.2f}x: "
           f"side by side each run took {(slow - 1) * 100:+.0f} %); with that, two perfectly "
-          f"balanced lanes and no serial part would give {2 / slow * t1 / w1:.2f}x")
+          f"balanced lanes would give {t1 / (w2 / 2):.2f}x if --jobs 2 had no time outside "
+          f"its runs, {t1 / (t1 - w1 + w2 / 2):.2f}x if it had as much as --jobs 1")
     print(f"  outside the runs: {t1 - w1:.1f} s in --jobs 1 (start-up, report, exit), "
           f"{t2 - w2 / 2:.1f} s in --jobs 2 (the same, the worker's start and the lanes' "
           "imbalance)")

@@ -345,21 +345,23 @@ def run(args: argparse.Namespace) -> dict:
     (out / "grid.json").write_text(json.dumps(
         {"scenario": args.target, "runs": [{"run_id": r.run_id, "argv": r.argv} for r in runs]},
         indent=1))
-    pool, n_workers = None, min(args.jobs - 1, len(todo) - 1)
+    pools: list[ProcessPoolExecutor] = []  # the current one last (a broken pool is replaced)
+    n_workers = min(args.jobs - 1, len(todo) - 1)
     if args.backend == "local" and n_workers > 0:
         # One lane per core: Mesa's llvmpipe would start a rasterizer thread per CPU in every
         # lane, and they contend; without them a 320x240 lab run in a 2-lane sweep was 7 %
         # faster (measured: 56.0 against 60.3 s for the same 8 runs). Set before any GL
         # context exists in this process; the spawned workers inherit it.
         os.environ.setdefault("LP_NUM_THREADS", "0")
-        pool = _start_workers(n_workers)  # beside this process; they warm up during _prepare
+        pools.append(_start_workers(n_workers))  # they warm up during _prepare
     progress = Progress(len(runs), len(runs) - len(todo))
     t0 = time.perf_counter()
-    interrupted = False
+    interrupted = completed = False
     closer = None
+    lanes: list[threading.Thread] = []  # this process's own lane (with --jobs >= 2)
     try:
         _prepare(todo)
-        for r, result in _execute(todo, out, args, pool, n_workers):
+        for r, result in _execute(todo, out, args, pools, n_workers, lanes):
             params = {o.lstrip("-"): v for o, v in r.params}
             base = {"run_id": r.run_id, "status": result["status"], "error": result["error"],
                     "run_wall_time_s": round(result["wall_time_s"], 3),
@@ -367,19 +369,20 @@ def run(args: argparse.Namespace) -> dict:
             rows = [{**base, **row} for row in _flatten(result["summary"])] or [base]
             table.add(rows)
             progress.update(result["status"] != "ok")
+        completed = True
     except KeyboardInterrupt:
         interrupted = True
     finally:
         progress.close()
-        if pool is not None and interrupted:
-            pool.shutdown(wait=False, cancel_futures=True)
-        elif pool is not None:
+        if completed and pools:
             # The workers' exit (~0.5 s each: GL, Open3D and interpreter teardown) runs on a
-            # thread while the tables and the report are written; joined below (a non-daemon
-            # thread, so an error here still waits for them before the interpreter exits).
-            closer = threading.Thread(target=pool.shutdown,
-                                      kwargs={"wait": True, "cancel_futures": True})
+            # thread while the tables and the report are written; joined below.
+            closer = threading.Thread(target=_shutdown_all, args=(pools,))
             closer.start()
+        else:  # interrupted or failed: a worker's run in flight must not hold up the exit
+            for pool in pools:
+                _terminate(pool)
+            _wait_for_own_lane(lanes)
     try:
         parquet = table.write_parquet()
         failed = sorted({r["run_id"] for r in table.rows if r.get("status") != "ok"})
@@ -427,8 +430,44 @@ def _start_workers(n: int) -> ProcessPoolExecutor:
     return pool
 
 
+def _shutdown_all(pools: list[ProcessPoolExecutor]) -> None:
+    for pool in pools:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    """Stop ``pool``'s workers now, runs in flight included (shutdown alone waits for them)."""
+    stop = getattr(pool, "terminate_workers", None)  # Python >= 3.14
+    if stop is not None:
+        stop()
+        return
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        with contextlib.suppress(Exception):
+            proc.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _wait_for_own_lane(lanes: list[threading.Thread]) -> None:
+    """A run in this process's lane cannot be stopped from outside, and leaving it running
+    while the interpreter exits crashes it (native GL/MuJoCo code on a dying thread): wait for
+    it, unless the user presses Ctrl-C again."""
+    alive = [t for t in lanes if t.is_alive()]
+    if not alive:
+        return
+    print("regassist sweep: waiting for the run in this process to finish "
+          "(Ctrl-C again to stop at once; that run is not recorded either way)",
+          file=sys.stderr, flush=True)
+    try:
+        for t in alive:
+            t.join()
+    except KeyboardInterrupt:
+        sys.stderr.flush()
+        os._exit(130)  # skip finalisation: the lane's native code would crash it
+
+
 def _execute(todo: list[Run], out: Path, args: argparse.Namespace,
-             pool: ProcessPoolExecutor | None = None, n_workers: int = 0):
+             pools: list[ProcessPoolExecutor] | None = None, n_workers: int = 0,
+             lanes: list[threading.Thread] | None = None):
     """Yield (run, result) as runs finish: in this process (``--jobs 1``), from this process
     and the local worker ``pool`` together, or from Ray."""
     if not todo:
@@ -436,22 +475,33 @@ def _execute(todo: list[Run], out: Path, args: argparse.Namespace,
     if args.backend == "ray":
         yield from _execute_ray(todo, out, args)
         return
-    if pool is None:
+    if not pools:
         for r in todo:
             yield r, run_one(r.argv, str(out / "runs" / r.run_id))
         return
-    yield from _execute_local(todo, out, pool, n_workers)
+    yield from _execute_local(todo, out, pools, n_workers, lanes if lanes is not None else [])
 
 
-def _execute_local(todo: list[Run], out: Path, pool: ProcessPoolExecutor, n_workers: int):
+WORKER_DIED = ("BrokenProcessPool: a worker process died in both attempts at this run "
+               "(killed, out of memory or a crash in native code); re-run the sweep with the "
+               "same --out to retry it")
+
+
+def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
+                   n_workers: int, lanes: list[threading.Thread] | None = None):
     """``--jobs N``: N − 1 spawned workers and this process (on a thread) each take the next
     run when they are free. This process needs no start-up of its own, so its lane begins
     while the workers are still importing (measured: ~2 s per spawned worker, a quarter of a
-    320x240 lab run)."""
+    320x240 lab run).
+
+    A worker that dies breaks its whole pool: every run then in flight comes back with
+    BrokenProcessPool (the culprit and its innocent neighbours alike). Those runs are queued
+    again and a fresh pool takes over; a run caught in two breaks is recorded as failed."""
     order = list(reversed(todo))  # pop() from the end: grid order
     futures: dict = {}
     lane: queue.Queue = queue.Queue()
     lane_busy = False
+    breaks: dict[str, int] = {}  # run_id -> pools it was in flight in when they broke
 
     def run_here(r: Run) -> None:
         try:
@@ -461,14 +511,31 @@ def _execute_local(todo: list[Run], out: Path, pool: ProcessPoolExecutor, n_work
                       "wall_time_s": 0.0, "pid": os.getpid()}
         lane.put((r, result))  # always: the coordinator waits for this lane
 
-    broken = False  # a worker died (killed, out of memory, crashed in native code)
+    def requeue_or_fail(r: Run):
+        breaks[r.run_id] = breaks.get(r.run_id, 0) + 1
+        if breaks[r.run_id] < 2:
+            order.append(r)  # next in line
+            return None
+        return {"status": "failed", "summary": {}, "wall_time_s": 0.0, "pid": None,
+                "error": WORKER_DIED}
+
     try:
         while order or futures or lane_busy:
-            while order and len(futures) < n_workers and not broken:
+            broken = False
+            while order and len(futures) < n_workers:
                 r = order.pop()
-                futures[pool.submit(run_one, r.argv, str(out / "runs" / r.run_id))] = r
+                try:
+                    futures[pools[-1].submit(run_one, r.argv,
+                                             str(out / "runs" / r.run_id))] = r
+                except BrokenProcessPool:  # broke while idle or warming up: r never started
+                    order.append(r)
+                    broken = True
+                    break
             if order and not lane_busy:
-                threading.Thread(target=run_here, args=(order.pop(),), daemon=True).start()
+                thread = threading.Thread(target=run_here, args=(order.pop(),), daemon=True)
+                thread.start()
+                if lanes is not None:
+                    lanes[:] = [thread]
                 lane_busy = True
             if futures:
                 done, _ = wait(futures, timeout=0.1, return_when=FIRST_COMPLETED)
@@ -477,14 +544,13 @@ def _execute_local(todo: list[Run], out: Path, pool: ProcessPoolExecutor, n_work
                     try:
                         result = fut.result()
                     except BrokenProcessPool:
-                        # The pool is unusable from now on: this lane's runs fail (a re-run
-                        # with the same --out retries them), the rest go to this process.
                         broken = True
-                        result = {"status": "failed", "summary": {}, "wall_time_s": 0.0,
-                                  "pid": None, "error": "BrokenProcessPool: a worker process "
-                                  "died during this run or before it started; re-run the "
-                                  "sweep with the same --out to retry it"}
-                    yield r, result
+                        result = requeue_or_fail(r)
+                    if result is not None:
+                        yield r, result
+            if broken and not futures:  # every run of the broken pool is back: replace it
+                pools[-1].shutdown(wait=False, cancel_futures=True)
+                pools.append(_start_workers(n_workers))
             try:
                 item = lane.get(timeout=0.0 if futures else 0.1)
             except queue.Empty:
@@ -508,7 +574,8 @@ def _execute_ray(todo: list[Run], out: Path, args: argparse.Namespace):
                  include_dashboard=False, log_to_driver=False)
         started = True
     try:
-        remote = ray.remote(num_cpus=1)(run_one)
+        # No retries: a run whose worker dies is a failed row (Ray would retry it 3 times).
+        remote = ray.remote(num_cpus=1, max_retries=0)(run_one)
         refs = {remote.remote(r.argv, str((out / "runs" / r.run_id).resolve())): r for r in todo}
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1)

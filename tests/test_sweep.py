@@ -170,7 +170,7 @@ def _spawned_workers(pid: int) -> list[int]:
 
 @pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-def test_a_killed_worker_fails_its_run_and_the_sweep_goes_on(tmp_path):
+def test_a_killed_worker_costs_a_retry_not_the_sweep(tmp_path):
     import os
     import signal
     import subprocess
@@ -190,6 +190,7 @@ def test_a_killed_worker_fails_its_run_and_the_sweep_goes_on(tmp_path):
             workers = _spawned_workers(proc.pid) if proc.poll() is None else []
             if len(runs) >= 2 and workers:
                 os.kill(workers[0], signal.SIGKILL)
+                killed = workers[0]
                 break
             time.sleep(0.05)
         else:
@@ -200,8 +201,94 @@ def test_a_killed_worker_fails_its_run_and_the_sweep_goes_on(tmp_path):
     assert proc.returncode == 0, stderr
     summary = json.loads(stdout)
     rows = _rows(out / "results.csv")
-    failed = [r for r in rows if r["status"] == "failed"]
-    assert summary["runs_failed"] == len(failed) == 1
-    assert failed[0]["error"].startswith("BrokenProcessPool: a worker process died")
-    assert sorted(r["status"] for r in rows) == ["failed", "ok", "ok", "ok"]
-    assert {r["run_pid"] for r in rows if r["status"] == "ok"} == {str(proc.pid)}
+    # The killed run was queued again and finished elsewhere (a fresh worker or this process).
+    assert summary["runs_failed"] == 0
+    assert sorted(r["status"] for r in rows) == ["ok"] * 4
+    assert str(killed) not in {r["run_pid"] for r in rows}
+
+
+class _FakePool:
+    """A stand-in executor: runs ``fn`` at once, except that the runs named in ``breaks``
+    come back broken (as from a worker that died) while their count lasts."""
+
+    def __init__(self, breaks: dict):
+        self.breaks = breaks
+
+    def submit(self, fn, argv, run_dir):
+        from concurrent.futures import Future
+        from concurrent.futures.process import BrokenProcessPool
+
+        fut = Future()
+        key = next((k for k in self.breaks if k in " ".join(argv)), None)
+        if key is not None and self.breaks[key] > 0:
+            self.breaks[key] -= 1
+            fut.set_exception(BrokenProcessPool("a worker died"))
+        else:
+            fut.set_result(fn(argv, run_dir))
+        return fut
+
+    def shutdown(self, wait=True, cancel_futures=False):
+        pass
+
+
+def _ideal_runs(speeds):
+    return build_grid("lab-ideal", [("--obstacle-speed", [str(v) for v in speeds])], [])
+
+
+@pytest.mark.parametrize(("breaks", "expected"), [
+    (1, "ok"),  # broken once (an innocent neighbour, or a one-off kill): retried, fine
+    (2, "failed"),  # broken in both attempts: recorded as failed, the sweep goes on
+])
+def test_runs_caught_in_a_broken_pool_are_retried_once(tmp_path, monkeypatch, breaks, expected):
+    from scenarios import sweep
+
+    budget = {"--obstacle-speed 0.2": breaks}
+    monkeypatch.setattr(sweep, "_start_workers", lambda n: _FakePool(budget))
+    pools = [_FakePool(budget)]
+    results = dict((r.run_id, res) for r, res in sweep._execute_local(
+        _ideal_runs([0.2]), tmp_path, pools, n_workers=1))
+    (status,) = [res["status"] for res in results.values()]
+    assert status == expected
+    assert len(pools) == 1 + breaks  # a fresh pool after each break
+    if expected == "failed":
+        assert next(iter(results.values()))["error"] == sweep.WORKER_DIED
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_ctrl_c_does_not_wait_for_a_workers_long_run(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import time
+
+    out = tmp_path / "sweep"
+    # The first run goes to the worker: 120 s simulated (~15 s of wall time here), far longer
+    # than the exit may take; this process's own run (10 s simulated) is waited for.
+    argv = [sys.executable, "-m", "scenarios", "sweep", "scene", "--out", str(out), "--grid",
+            "duration=120,10", "--jobs", "2", "--json", "--", "--resolution", "320x240"]
+    proc = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:
+            runs = list((out / "runs").glob("*")) if (out / "runs").exists() else []
+            workers = _spawned_workers(proc.pid) if proc.poll() is None else []
+            if len(runs) >= 2 and workers:
+                break
+            time.sleep(0.05)
+        else:
+            pytest.fail("the sweep never had both lanes busy")
+        time.sleep(1.0)  # both runs well under way
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)  # to the sweep only, not to its worker
+        _, err = proc.communicate(timeout=120)
+        waited = time.monotonic() - t0
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert waited < 8.0, f"the sweep took {waited:.1f} s to stop"
+    assert "waiting for the run in this process to finish" in err
+    for pid in workers:
+        assert not os.path.exists(f"/proc/{pid}") or \
+            open(f"/proc/{pid}/stat").read().split()[2] == "Z"  # gone (or a zombie)
