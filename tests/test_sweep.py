@@ -168,33 +168,39 @@ def _spawned_workers(pid: int) -> list[int]:
     return kids
 
 
+def _start_with_both_lanes_busy(argv, out, cwd):
+    """Start a sweep subprocess; return (process, its worker pids) once both lanes run: two run
+    folders exist and a spawned worker is alive."""
+    import subprocess
+    import time
+
+    proc = subprocess.Popen(argv, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        runs = list((out / "runs").glob("*")) if (out / "runs").exists() else []
+        workers = _spawned_workers(proc.pid) if proc.poll() is None else []
+        if len(runs) >= 2 and workers:
+            return proc, workers
+        time.sleep(0.05)
+    proc.kill()
+    pytest.fail("the sweep never had both lanes busy")
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_a_killed_worker_costs_a_retry_not_the_sweep(tmp_path):
     import os
     import signal
-    import subprocess
-    import time
 
     out = tmp_path / "sweep"
     argv = [sys.executable, "-m", "scenarios", "sweep", "scene", "--out", str(out), "--seeds",
             "0,1,2,3", "--jobs", "2", "--json", "--", "--duration", "20", "--resolution",
             "320x240"]
-    proc = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc, workers = _start_with_both_lanes_busy(argv, out, tmp_path)
     try:
-        deadline = time.monotonic() + 300
-        # Both lanes have started a run once two run folders exist; then kill the worker.
-        while time.monotonic() < deadline:
-            runs = list((out / "runs").glob("*")) if (out / "runs").exists() else []
-            workers = _spawned_workers(proc.pid) if proc.poll() is None else []
-            if len(runs) >= 2 and workers:
-                os.kill(workers[0], signal.SIGKILL)
-                killed = workers[0]
-                break
-            time.sleep(0.05)
-        else:
-            pytest.fail("the sweep never had both lanes busy")
+        killed = workers[0]
+        os.kill(killed, signal.SIGKILL)
         stdout, stderr = proc.communicate(timeout=600)
     finally:
         proc.kill()
@@ -259,7 +265,6 @@ def test_runs_caught_in_a_broken_pool_are_retried_once(tmp_path, monkeypatch, br
 def test_ctrl_c_does_not_wait_for_a_workers_long_run(tmp_path):
     import os
     import signal
-    import subprocess
     import time
 
     out = tmp_path / "sweep"
@@ -267,18 +272,8 @@ def test_ctrl_c_does_not_wait_for_a_workers_long_run(tmp_path):
     # than the exit may take; this process's own run (10 s simulated) is waited for.
     argv = [sys.executable, "-m", "scenarios", "sweep", "scene", "--out", str(out), "--grid",
             "duration=120,10", "--jobs", "2", "--json", "--", "--resolution", "320x240"]
-    proc = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc, workers = _start_with_both_lanes_busy(argv, out, tmp_path)
     try:
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline:
-            runs = list((out / "runs").glob("*")) if (out / "runs").exists() else []
-            workers = _spawned_workers(proc.pid) if proc.poll() is None else []
-            if len(runs) >= 2 and workers:
-                break
-            time.sleep(0.05)
-        else:
-            pytest.fail("the sweep never had both lanes busy")
         time.sleep(1.0)  # both runs well under way
         t0 = time.monotonic()
         proc.send_signal(signal.SIGINT)  # to the sweep only, not to its worker
