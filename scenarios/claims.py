@@ -16,6 +16,7 @@ from dataclasses import dataclass
 HOLDS, FAILS, UNMEASURED = "holds", "does not hold", "not measured"
 DOUBLING_THRESHOLD = 1.8  # "almost doubles" read as >= 1.8x, as the issue states
 SLOW_SPEEDS_MPS = (0.1, 0.15)  # the issue's "slow" speeds for the doubling target
+PAPER_SPEEDS_MPS = (0.1, 0.2, 0.3, 0.4)  # the paper's four lab speeds (Figure 5)
 
 
 @dataclass(frozen=True)
@@ -119,8 +120,8 @@ def figure5_claims(labs: list[dict], ideal: dict[float, tuple[float, float]] | N
                 (absent if r is None else f"{r:.2f}x") + context,
                 _verdict(None if r is None else r >= DOUBLING_THRESHOLD)))
     near = lab_ratios(labs, "los_clearance_mean_m")
-    paper_speeds = [v for v in ratios if v in (0.1, 0.2, 0.3, 0.4)]
-    near_speeds = [v for v in near if v in (0.1, 0.2, 0.3, 0.4)]
+    paper_speeds = [v for v in ratios if v in PAPER_SPEEDS_MPS]
+    near_speeds = [v for v in near if v in PAPER_SPEEDS_MPS]
     measured = "tip: " + ", ".join(f"{v:g} m/s {ratios[v]:.2f}x" for v in paper_speeds)
     if all(v in ratios for v in (0.3, 0.4)):
         measured += (f" (at 0.3-0.4 m/s the tip stays {_gain(ratios, (0.3, 0.4))} farther "

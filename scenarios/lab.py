@@ -225,6 +225,7 @@ class PlannerRun:
             self.model = load_bone_model([PHANTOM_PARTS[p] for p in self.scene.config.bone.parts])
         self.arm = ArmModel()
         self._fk_cache = None
+        self._in_cone_cache: tuple[float, bool] | None = None
         self.X = T_E_C
         # The registration error's vertices: an evenly strided subset of at most TRE_VERTICES
         # of the model's. On the knee phantom (23k vertices) its mean differed from the full
@@ -306,6 +307,16 @@ class PlannerRun:
             self._fk_cache = (key, self.arm.flange(q))
         return self._fk_cache[1]
 
+    def in_cone_truth(self) -> bool:
+        """Is any LWR4+ geom inside the true cone now? Once per tick: the latency metric and
+        the recording's plot ask at the same instant."""
+        t = self.sim.time_s
+        if self._in_cone_cache is None or self._in_cone_cache[0] != t:
+            tr = self.truth
+            self._in_cone_cache = (t, tr.obstacle_in_cone(tr.target_world_m,
+                                                          tr.T_world_cam[:3, 3]))
+        return self._in_cone_cache[1]
+
     def _flange(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         st = self._fk(q)
         return st.T_base_flange, st.J_flange
@@ -381,7 +392,7 @@ class PlannerRun:
         s.angle_deg.append(_angle_deg(cam - target, tip - target))
         inside = np.linalg.norm(tip - self.crossing_centre) <= self.crossing_radius
         s.in_crossing.append(bool(inside))
-        if self.enter_time_s is None and tr.obstacle_in_cone(target, cam):
+        if self.enter_time_s is None and self.in_cone_truth():
             self.enter_time_s = self.sim.time_s
         if not frame_tick:
             s.reg_err_mm.append(s.reg_err_mm[-1] if s.reg_err_mm else float("nan"))
@@ -490,10 +501,9 @@ def _record_plots(rec, run: PlannerRun, prefix: str) -> None:
               f"{prefix}registration_error_mm": s.reg_err_mm[-1]}
     if s.visible:
         values[f"{prefix}visible_fraction"] = s.visible[-1]
-    obs, tr = run.last_obs, run.truth
+    obs = run.last_obs
     values[f"{prefix}obstacle_detected"] = float(obs is not None and obs.present)
-    values[f"{prefix}obstacle_in_cone_truth"] = float(tr.obstacle_in_cone(
-        tr.target_world_m, tr.T_world_cam[:3, 3]))
+    values[f"{prefix}obstacle_in_cone_truth"] = float(run.in_cone_truth())
     values[f"{prefix}tracking"] = float(run.T_cb is not None)
     rec.log_scalars(run.sim.time_s, **{k: v for k, v in values.items() if math.isfinite(v)})
 

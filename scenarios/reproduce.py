@@ -24,10 +24,11 @@ from multiprocessing import get_context
 from pathlib import Path
 
 from scenarios import common
+from scenarios.claims import PAPER_SPEEDS_MPS
 
 NAME = "reproduce"
 HELP = "regenerate the paper's figures (3 and 5) and a report of their numbers"
-SPEEDS_MPS = (0.1, 0.2, 0.3, 0.4)
+SPEEDS_MPS = PAPER_SPEEDS_MPS
 EXTRA_SPEEDS_MPS = (0.15,)
 
 

@@ -153,6 +153,12 @@ def _flatten(summary: dict) -> list[dict]:
     return [scalars]
 
 
+def _failed(error: str, pid: int | None = None, wall_time_s: float = 0.0) -> dict:
+    """The result of a run that did not finish (what ``run_one`` returns on an error)."""
+    return {"status": "failed", "summary": {}, "error": error, "wall_time_s": wall_time_s,
+            "pid": pid}
+
+
 def run_one(argv: list[str], run_dir: str) -> dict:
     """Run one scenario in this process; never raises (errors come back in the result)."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -178,8 +184,7 @@ def run_one(argv: list[str], run_dir: str) -> dict:
             raise
         msg = f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
         (run_dir_p / "error.txt").write_text(traceback.format_exc())
-        return {"status": "failed", "summary": {}, "error": msg,
-                "wall_time_s": time.perf_counter() - t0, "pid": os.getpid()}
+        return _failed(msg, os.getpid(), time.perf_counter() - t0)
 
 
 class ResultsTable:
@@ -469,7 +474,7 @@ def _execute(todo: list[Run], out: Path, args: argparse.Namespace,
              pools: list[ProcessPoolExecutor] | None = None, n_workers: int = 0,
              lanes: list[threading.Thread] | None = None):
     """Yield (run, result) as runs finish: in this process (``--jobs 1``), from this process
-    and the local worker ``pool`` together, or from Ray."""
+    and the local worker ``pools`` together, or from Ray."""
     if not todo:
         return
     if args.backend == "ray":
@@ -479,7 +484,7 @@ def _execute(todo: list[Run], out: Path, args: argparse.Namespace,
         for r in todo:
             yield r, run_one(r.argv, str(out / "runs" / r.run_id))
         return
-    yield from _execute_local(todo, out, pools, n_workers, lanes if lanes is not None else [])
+    yield from _execute_local(todo, out, pools, n_workers, lanes)
 
 
 WORKER_DIED = ("BrokenProcessPool: a worker process died in both attempts at this run "
@@ -498,6 +503,7 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
     BrokenProcessPool (the culprit and its innocent neighbours alike). Those runs are queued
     again and a fresh pool takes over; a run caught in two breaks is recorded as failed."""
     order = list(reversed(todo))  # pop() from the end: grid order
+    lanes = [] if lanes is None else lanes  # this process's lane thread, for the caller
     futures: dict = {}
     lane: queue.Queue = queue.Queue()
     lane_busy = False
@@ -507,8 +513,7 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
         try:
             result = run_one(r.argv, str(out / "runs" / r.run_id))
         except BaseException as err:  # noqa: BLE001 - run_one catches all but KeyboardInterrupt
-            result = {"status": "failed", "summary": {}, "error": f"{type(err).__name__}",
-                      "wall_time_s": 0.0, "pid": os.getpid()}
+            result = _failed(type(err).__name__, os.getpid())
         lane.put((r, result))  # always: the coordinator waits for this lane
 
     def requeue_or_fail(r: Run):
@@ -516,8 +521,7 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
         if breaks[r.run_id] < 2:
             order.append(r)  # next in line
             return None
-        return {"status": "failed", "summary": {}, "wall_time_s": 0.0, "pid": None,
-                "error": WORKER_DIED}
+        return _failed(WORKER_DIED)
 
     try:
         while order or futures or lane_busy:
@@ -534,8 +538,7 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
             if order and not lane_busy:
                 thread = threading.Thread(target=run_here, args=(order.pop(),), daemon=True)
                 thread.start()
-                if lanes is not None:
-                    lanes[:] = [thread]
+                lanes[:] = [thread]
                 lane_busy = True
             if futures:
                 done, _ = wait(futures, timeout=0.1, return_when=FIRST_COMPLETED)
@@ -584,9 +587,8 @@ def _execute_ray(todo: list[Run], out: Path, args: argparse.Namespace):
                 try:
                     result = ray.get(ref)
                 except ray.exceptions.RayError as err:  # the task's worker died, or Ray did
-                    result = {"status": "failed", "summary": {}, "wall_time_s": 0.0,
-                              "pid": None, "error": f"{type(err).__name__}: "
-                              f"{(str(err).splitlines() or [''])[0]}"}
+                    result = _failed(f"{type(err).__name__}: "
+                                     f"{(str(err).splitlines() or [''])[0]}")
                 yield r, result
     finally:
         if started:

@@ -131,9 +131,8 @@ class _DepthRenderer:
         it saves the vertex work of the arm behind the camera). ``only_geoms``: draw these alone.
         """
         self._gl.make_current()
-        hide = self._culler.outside(data)
+        hide = self._culler.outside(data)  # a new array each call
         if only_geoms is not None:
-            hide = hide.copy()
             keep = np.zeros_like(hide)
             keep[np.asarray(only_geoms, dtype=int)] = True
             hide |= ~keep

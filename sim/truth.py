@@ -28,6 +28,10 @@ class GeomState:
     T_world_geom: np.ndarray
 
 
+# Geom types with an axis (half-length in size[1]): drawn along it, tested along it.
+_AXIAL_TYPES = (int(mujoco.mjtGeom.mjGEOM_CAPSULE), int(mujoco.mjtGeom.mjGEOM_CYLINDER))
+
+
 def segment_distance_m(p0, p1, q0, q1) -> float:
     """Shortest distance between the segments p0-p1 and q0-q1 [m] (either may be a point).
 
@@ -86,14 +90,14 @@ class GroundTruth:
         self._ee_geoms = [g for g in self._lwr_geoms if names[g] == f"{LWR4_PREFIX}/ee"]
         self._lwr_geom_ids = np.array(self._lwr_geoms, dtype=int)
         self._ee_geom_ids = np.array(self._ee_geoms, dtype=int)
-        # (radius, half-length along z) of each: capsules and cylinders (mjtGeom 3, 5) as
-        # capsules, anything else (the tool's sphere) as its bounding sphere.
+        # (radius, half-length along z) of each: capsules and cylinders as capsules, anything
+        # else (the tool's sphere) as its bounding sphere.
         self._ee_shape = [(float(m.geom_size[g, 0]), float(m.geom_size[g, 1]))
-                          if int(m.geom_type[g]) in (3, 5) else (float(m.geom_rbound[g]), 0.0)
-                          for g in self._ee_geoms]
+                          if int(m.geom_type[g]) in _AXIAL_TYPES
+                          else (float(m.geom_rbound[g]), 0.0) for g in self._ee_geoms]
         # Sample offsets along each geom's axis [m] for the cone test: 5 over a capsule's or a
-        # cylinder's half-length (mjtGeom 3, 5), all at the centre for other shapes.
-        half = np.where(np.isin(m.geom_type[self._lwr_geom_ids], (3, 5)),
+        # cylinder's half-length, all at the centre for other shapes.
+        half = np.where(np.isin(m.geom_type[self._lwr_geom_ids], _AXIAL_TYPES),
                         m.geom_size[self._lwr_geom_ids, 1], 0.0)
         self._cone_offsets = half[:, None] * np.linspace(-1.0, 1.0, 5)[None, :]
         roots = [n.split("/")[0] for n in names]
