@@ -2,9 +2,9 @@
 
 The lab's geometry and planners without the arm, perception or rendering: the exact nearest point
 of the LWR4+ tool and its angular velocity, ``--reaction-delay-s`` late, and a camera turning at
-exactly ``--camera-speed-dps``. A run takes a fraction of a second, so ``regassist sweep
-lab-ideal`` maps what a planner could reach over speeds, heights, camera speeds and delays before
-the lab runs it for real.
+exactly ``--camera-speed-dps``. A run (static and paper) takes 0.25-0.4 s (measured), so
+``regassist sweep lab-ideal`` maps what a planner could reach over speeds, heights, camera
+speeds and delays before the lab runs it for real.
 """
 
 from __future__ import annotations
