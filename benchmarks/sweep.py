@@ -29,10 +29,11 @@ from pathlib import Path
 
 
 def timed_sweep(out: Path, jobs: int, scenario: str, grid: list[str],
-                extra: list[str]) -> tuple[float, float]:
-    """(wall time of the whole sweep, sum of its runs' own wall times) [s]."""
+                extra: list[str]) -> tuple[float, float, str]:
+    """(wall time of the whole sweep, sum of its runs' own wall times [s], its lanes)."""
     cmd = [sys.executable, "-m", "scenarios", "sweep", scenario, "--out", str(out), *grid,
            "--jobs", str(jobs), "--json", "--", "--resolution", "320x240", *extra]
+    launched = time.time()
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, check=True, capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -44,7 +45,22 @@ def timed_sweep(out: Path, jobs: int, scenario: str, grid: list[str],
         raise SystemExit(f"a run of the --jobs {jobs} sweep failed ({why}); its timing would "
                          "not compare like with like")
     runs = {r["run_id"]: float(r["run_wall_time_s"]) for r in rows}
-    return wall, sum(runs.values())
+    return wall, sum(runs.values()), lanes(rows, launched, wall)
+
+
+def lanes(rows: list[dict], launched_unix_s: float, wall_s: float) -> str:
+    """Each process's runs as 'first start - last end, busy' [s from the sweep's launch]."""
+    by_pid: dict[str, list[tuple[float, float]]] = {}
+    once = {r["run_id"]: r for r in rows}  # a lab run has a row per planner
+    for r in once.values():
+        start = float(r["run_started_unix_s"]) - launched_unix_s
+        by_pid.setdefault(r["run_pid"], []).append((start, start + float(r["run_wall_time_s"])))
+    out = []
+    for spans in sorted(sorted(v) for v in by_pid.values()):
+        busy = sum(e - s for s, e in spans)
+        out.append(f"{len(spans)} runs {spans[0][0]:.1f}-{max(e for _, e in spans):.1f} s "
+                   f"(busy {busy:.1f} s)")
+    return f"lanes of {wall_s:.1f} s: " + "; ".join(out)
 
 
 def main() -> None:
@@ -72,13 +88,13 @@ def main() -> None:
         if args.scenario == "lab":
             grid += ["--obstacle-speeds", args.speeds]
             runs *= len(args.speeds.split(","))
-        times: dict[int, list[tuple[float, float]]] = {1: [], 2: []}
+        times: dict[int, list[tuple[float, float, str]]] = {1: [], 2: []}
         for k in range(args.repeat):
             for jobs in (1, 2):
                 times[jobs].append(timed_sweep(Path(tmp) / f"j{jobs}_{k}", jobs, args.scenario,
                                                grid, extra))
-    (t1, w1), (t2, w2) = min(times[1]), min(times[2])
-    fmt = lambda ts: ", ".join(f"{t:.1f}" for t, _ in ts)  # noqa: E731
+    (t1, w1, lanes1), (t2, w2, lanes2) = min(times[1]), min(times[2])
+    fmt = lambda ts: ", ".join(f"{t:.1f}" for t, _, _ in ts)  # noqa: E731
     print(f"sweep of {runs} '{args.scenario}' runs at 320x240: --jobs 1 {fmt(times[1])} s, "
           f"--jobs 2 {fmt(times[2])} s; speed-up (fastest of each) {t1 / t2:.2f}x "
           f"(target >= 1.8x)")
@@ -92,6 +108,7 @@ def main() -> None:
     print(f"  outside the runs: {t1 - w1:.1f} s in --jobs 1 (start-up, report, exit), "
           f"{t2 - w2 / 2:.1f} s in --jobs 2 (the same, the worker's start and the lanes' "
           "imbalance)")
+    print(f"  --jobs 1 {lanes1}\n  --jobs 2 {lanes2}")
 
 
 if __name__ == "__main__":

@@ -12,9 +12,10 @@ import os
 import sys
 
 import sim  # noqa: F401  (chooses the OpenGL backend before mujoco is imported)
-from scenarios import common
 from sim.gl import RenderBackendError
-from sim.simulation import SimulationError
+
+# The scenario modules, and scenarios.common with them, are imported by build_parser(), not
+# here: `regassist sweep --jobs N` starts its workers before that second of imports (see main).
 
 # Subcommand modules, in the order `regassist --help` lists them. Each has NAME, HELP,
 # add_arguments(parser) and run(args) -> summary dict. Heavy imports (open3d) stay inside run().
@@ -66,12 +67,28 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     passthrough: list[str] = []
-    if argv[:1] == ["sweep"] and "--" in argv:  # options after -- go to every swept run
-        cut = argv.index("--")
-        argv, passthrough = argv[:cut], argv[cut + 1:]
+    if argv[:1] == ["sweep"]:
+        if "--" in argv:  # options after -- go to every swept run
+            cut = argv.index("--")
+            argv, passthrough = argv[:cut], argv[cut + 1:]
+        from scenarios import sweep
+
+        # The workers' imports (~2 s) then overlap this process's own instead of following them.
+        sweep.start_workers_early(argv[1:])
+        try:
+            return _main(argv, passthrough)
+        finally:
+            sweep.discard_early_workers()  # no-op once the sweep has taken them
+    return _main(argv, passthrough)
+
+
+def _main(argv: list[str], passthrough: list[str]) -> int:
+    from scenarios import common
+    from sim.simulation import SimulationError
+
+    parser = build_parser()
     args = parser.parse_args(argv)
     args.rest = passthrough
     prog = f"regassist {args.scenario}"

@@ -45,7 +45,7 @@ AXES = {
     "seeds": "--seed",
 }
 SWEEPABLE = ("lab", "lab-ideal", "paper-sim", "scene", "handguide", "register")
-RESULT_FIELDS = ("run_id", "status", "error", "run_wall_time_s", "run_pid")
+RESULT_FIELDS = ("run_id", "status", "error", "run_wall_time_s", "run_pid", "run_started_unix_s")
 
 
 def parse_values(text: str, name: str) -> list[str]:
@@ -153,10 +153,11 @@ def _flatten(summary: dict) -> list[dict]:
     return [scalars]
 
 
-def _failed(error: str, pid: int | None = None, wall_time_s: float = 0.0) -> dict:
+def _failed(error: str, pid: int | None = None, wall_time_s: float = 0.0,
+            started_unix_s: float | None = None) -> dict:
     """The result of a run that did not finish (what ``run_one`` returns on an error)."""
     return {"status": "failed", "summary": {}, "error": error, "wall_time_s": wall_time_s,
-            "pid": pid}
+            "pid": pid, "started_unix_s": started_unix_s}
 
 
 def run_one(argv: list[str], run_dir: str) -> dict:
@@ -167,6 +168,7 @@ def run_one(argv: list[str], run_dir: str) -> dict:
 
     run_dir_p = Path(run_dir)
     run_dir_p.mkdir(parents=True, exist_ok=True)
+    started = time.time()  # [s since the epoch]: with the pid, the sweep's lanes over time
     t0 = time.perf_counter()
     try:
         full = list(argv)
@@ -178,13 +180,14 @@ def run_one(argv: list[str], run_dir: str) -> dict:
         summary = ns._module.run(ns)
         (run_dir_p / "summary.json").write_text(json.dumps(summary, default=str))
         return {"status": "ok", "summary": summary, "error": "",
-                "wall_time_s": time.perf_counter() - t0, "pid": os.getpid()}
+                "wall_time_s": time.perf_counter() - t0, "pid": os.getpid(),
+                "started_unix_s": started}
     except BaseException as err:  # noqa: BLE001 - a failed run must not stop the sweep
         if isinstance(err, KeyboardInterrupt):
             raise
         msg = f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
         (run_dir_p / "error.txt").write_text(traceback.format_exc())
-        return _failed(msg, os.getpid(), time.perf_counter() - t0)
+        return _failed(msg, os.getpid(), time.perf_counter() - t0, started)
 
 
 class ResultsTable:
@@ -248,6 +251,10 @@ class ResultsTable:
         path = self.path.with_suffix(".parquet")
         pq.write_table(table, path)
         return path
+
+
+def _rounded(t: float | None) -> float | None:
+    return None if t is None else round(t, 3)
 
 
 def _typed(v):
@@ -352,13 +359,16 @@ def run(args: argparse.Namespace) -> dict:
         indent=1))
     pools: list[ProcessPoolExecutor] = []  # the current one last (a broken pool is replaced)
     n_workers = min(args.jobs - 1, len(todo) - 1)
+    early = _EARLY.pop() if _EARLY else None
     if args.backend == "local" and n_workers > 0:
-        # One lane per core: Mesa's llvmpipe would start a rasterizer thread per CPU in every
-        # lane, and they contend; without them a 320x240 lab run in a 2-lane sweep was 7 %
-        # faster (measured: 56.0 against 60.3 s for the same 8 runs). Set before any GL
-        # context exists in this process; the spawned workers inherit it.
-        os.environ.setdefault("LP_NUM_THREADS", "0")
-        pools.append(_start_workers(n_workers))  # they warm up during _prepare
+        if early is not None and early[1] == n_workers:
+            pools.append(early[0])
+            early = None
+        else:
+            _set_one_lane_per_core()
+            pools.append(_start_workers(n_workers))  # they warm up during _prepare
+    if early is not None:  # more workers than runs left to give them
+        _terminate(early[0])
     progress = Progress(len(runs), len(runs) - len(todo))
     t0 = time.perf_counter()
     interrupted = completed = False
@@ -370,7 +380,8 @@ def run(args: argparse.Namespace) -> dict:
             params = {o.lstrip("-"): v for o, v in r.params}
             base = {"run_id": r.run_id, "status": result["status"], "error": result["error"],
                     "run_wall_time_s": round(result["wall_time_s"], 3),
-                    "run_pid": result.get("pid"), **params}
+                    "run_pid": result.get("pid"),
+                    "run_started_unix_s": _rounded(result.get("started_unix_s")), **params}
             rows = [{**base, **row} for row in _flatten(result["summary"])] or [base]
             table.add(rows)
             progress.update(result["status"] != "ok")
@@ -410,6 +421,44 @@ def run(args: argparse.Namespace) -> dict:
     if interrupted:
         raise KeyboardInterrupt
     return summary
+
+
+# Workers started by start_workers_early() and not yet taken by run(): (pool, workers).
+_EARLY: list[tuple[ProcessPoolExecutor, int]] = []
+
+
+def start_workers_early(argv: list[str]) -> None:
+    """Spawn ``--jobs N``'s N − 1 local workers now, from the sweep's raw options (the CLI
+    calls this before it imports the scenarios). A worker needs ~2 s to import everything,
+    and so the worker lanes used to start ~1.5 s after this process's lane (measured), the
+    last to finish. Options this cannot read start nothing: the real parser reports them.
+    A sweep that refuses its options discards the workers (:func:`discard_early_workers`)."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--jobs", default="1")
+    pre.add_argument("--backend", default="local")
+    try:
+        known, _ = pre.parse_known_args(argv)
+        jobs = int(known.jobs)
+    except (SystemExit, ValueError):
+        return
+    if jobs < 2 or known.backend != "local" or _EARLY:
+        return
+    _set_one_lane_per_core()
+    _EARLY.append((_start_workers(jobs - 1), jobs - 1))
+
+
+def discard_early_workers() -> None:
+    """Stop the early workers if no sweep took them (bad options, --help, an error)."""
+    while _EARLY:
+        _terminate(_EARLY.pop()[0])
+
+
+def _set_one_lane_per_core() -> None:
+    """One lane per core: Mesa's llvmpipe would start a rasterizer thread per CPU in every lane,
+    and they contend; without them a 320x240 lab run in a 2-lane sweep was 7 % faster
+    (measured: 56.0 against 60.3 s for the same 8 runs). Set before any GL context exists in
+    this process and before the workers are spawned: they inherit it."""
+    os.environ.setdefault("LP_NUM_THREADS", "0")
 
 
 def _warm_up() -> None:

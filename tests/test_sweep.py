@@ -40,9 +40,16 @@ def test_grid_ids_are_stable_and_distinct():
         (["--planners", "paper"], "unrecognized arguments: --planners paper"),
         (["--seeds", "0:3"], "must be start:stop:step"),
         (["--jobs", "0"], "--jobs 0 must be >= 1"),
+        # --jobs 2 spawns its worker before the options are checked; a refusal stops it.
+        (["--jobs", "2", "--seeds", "0:3"], "must be start:stop:step"),
+        (["--jobs", "2", "--planners", "paper"], "unrecognized arguments: --planners paper"),
     ],
 )
 def test_bad_grids_fail_before_any_run(argv, message, tmp_path, capsys):
+    import multiprocessing
+
+    from scenarios import sweep
+
     out = tmp_path / "sweep"
     code = main(["sweep", "scene", "--out", str(out), *argv, *SCENE])
     err = capsys.readouterr().err
@@ -50,6 +57,22 @@ def test_bad_grids_fail_before_any_run(argv, message, tmp_path, capsys):
     assert message in err
     assert len(err.strip().splitlines()) == 1
     assert not (out / "results.csv").exists()
+    assert not sweep._EARLY and not multiprocessing.active_children()
+
+
+def test_early_workers_are_stopped_when_there_is_no_run_for_them(tmp_path, capsys,
+                                                                  monkeypatch):
+    import multiprocessing
+    import os
+
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "sweep"
+    argv = ["sweep", "scene", "--out", str(out), "--seeds", "0", "--jobs", "2", *SCENE]
+    assert main(argv) == 0  # one run: this process runs it and the early worker is stopped
+    assert [r["run_pid"] for r in _rows(out / "results.csv")] == [str(os.getpid())]
+    assert not multiprocessing.active_children()
+    assert main(argv) == 0  # resumed with nothing to do
+    assert not multiprocessing.active_children()
 
 
 def _rows(path):
@@ -59,12 +82,25 @@ def _rows(path):
 
 @pytest.mark.slow
 def test_sweep_records_failures_resumes_and_runs_in_parallel(tmp_path, capsys, monkeypatch):
+    from scenarios import sweep
+
     monkeypatch.chdir(tmp_path)
+    calls = []  # worker pools started (their sizes), and when the CLI's early start ran
+    real_early, real_start = sweep.start_workers_early, sweep._start_workers
+
+    def early(argv):
+        calls.append("early:")
+        real_early(argv)
+        calls.append(":early")
+
+    monkeypatch.setattr(sweep, "start_workers_early", early)
+    monkeypatch.setattr(sweep, "_start_workers", lambda n: calls.append(n) or real_start(n))
     out = tmp_path / "sweep"
     # 5 m/s passes the parser but the obstacle refuses it at run time: a failed run.
     argv = ["sweep", "scene", "--out", str(out), "--seeds", "0,1", "--obstacle-speeds",
             "0.1,5", "--jobs", "2", "--json", *SCENE]
     assert main(argv) == 0
+    assert calls == ["early:", 1, ":early"]  # one pool, started early and taken by the sweep
     summary = json.loads(capsys.readouterr().out)
     assert summary["runs_total"] == 4 and summary["runs_failed"] == 2
     rows = _rows(out / "results.csv")
