@@ -394,3 +394,21 @@ def test_lwr4_render_proxies_draw_the_same_depth_as_its_primitives():
     diff = np.abs(a - b)[both]
     assert np.percentile(diff, 99.9) < 5e-4 and diff.max() < 2e-3, (np.percentile(diff, 99.9),
                                                                     diff.max())
+
+
+def test_a_line_is_planned_once_for_the_same_inputs(lab):
+    from sim.obstacle import plan_line
+
+    sim = Simulation(lab, SimConfig(resolution=(320, 240)))
+    truth = GroundTruth(sim)
+    start, end = crossing_line(truth.target_world_m, truth.T_world_cam[:3, 3], 0.25)
+    sim.close()
+    motion = LineMotion(tuple(start), tuple(end), 0.4, start_delay_s=0.1)
+    traj, err = plan_line(motion, lab.config, 0.3, 0.01)
+    again, err_again = plan_line(motion, lab.config, 0.3, 0.01)
+    assert again is traj and err_again == err  # the lab's second planner reuses the plan
+    with pytest.raises(ValueError, match="read-only"):
+        traj[0, 0] = 0.0
+    other, _ = plan_line(motion, lab.config, 0.2, 0.01)
+    assert other is not traj and len(other) < len(traj)  # other inputs, another plan
+    assert np.allclose(other, traj[:len(other)])  # ... of the same line
