@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -154,6 +155,16 @@ class TrackResult:
         return self._T_cam_bone
 
 
+class _Step(NamedTuple):
+    """One ICP from a predicted pose and its checks (:meth:`Tracker._step`)."""
+
+    T_cam_bone: np.ndarray | None  # None: refused
+    reason: str  # why it was refused ("" when accepted)
+    n_points: int  # cropped scene points
+    verification: Verification | None
+    undetermined: bool  # refused for lack of evidence only (too few points to pin it down)
+
+
 class Tracker:
     """Tracks one bone model through depth frames (see module doc).
 
@@ -219,22 +230,22 @@ class Tracker:
         T_wc = np.asarray(T_world_cam_est, float)
         if self._T_wb is None:
             return self._reacquire(depth_m, k, T_wc, t0)
-        T_cb, reason, n, ver, _ = self._step(depth_m, k, T_wc, self.predicted_world())
-        if T_cb is None:
-            return self._fail(reason, t0, n, ver)
-        self._T_wb_prev, self._T_wb = self._T_wb, T_wc @ T_cb
-        return TrackResult(TRACKING, "", time.perf_counter() - t0, False, ver, n, T_cb)
+        step = self._step(depth_m, k, T_wc, self.predicted_world())
+        if step.T_cam_bone is None:
+            return self._fail(step.reason, t0, step.n_points, step.verification)
+        self._T_wb_prev, self._T_wb = self._T_wb, T_wc @ step.T_cam_bone
+        return TrackResult(TRACKING, "", time.perf_counter() - t0, False, step.verification,
+                           step.n_points, step.T_cam_bone)
 
     # ----------------------------------------------------------------------------------------
 
-    def _step(self, depth_m, k, T_wc: np.ndarray, T_wb_pred: np.ndarray):
-        """One ICP from the predicted world pose and the checks: (T_cam_bone or None, why
-        not, cropped points, verification, whether it failed for lack of evidence only)."""
+    def _step(self, depth_m, k, T_wc: np.ndarray, T_wb_pred: np.ndarray) -> _Step:
+        """One ICP from the predicted world pose, and the checks."""
         T_cb_pred = inv_T(T_wc) @ T_wb_pred
         pts = self._crop(depth_m, k, T_cb_pred, T_wc)
         if len(pts) < self.cfg.min_correspondences:
-            return (None, f"only {len(pts)} points where the bone should be", len(pts), None,
-                    True)
+            return _Step(None, f"only {len(pts)} points where the bone should be", len(pts),
+                         None, True)
         cloud = as_cloud(pts).voxel_down_sample(self.cfg.voxel_m)
         if len(cloud.points) > self.cfg.max_points:  # a big bone: coarser, same time budget
             scale = math.sqrt(len(cloud.points) / self.cfg.max_points)
@@ -245,11 +256,11 @@ class Tracker:
         jump_m, jump_deg = pose_error(T_cb, T_cb_pred)
         ver = verify(T_cb, cloud, self.model, depth_m, k, None, self._ver_cfg)
         if jump_m > self.cfg.max_jump_m or jump_deg > self.cfg.max_jump_deg:
-            return (None, f"jumped {jump_m * 1e3:.1f} mm / {jump_deg:.1f} deg from the "
-                    "prediction", len(pts), ver, False)
+            return _Step(None, f"jumped {jump_m * 1e3:.1f} mm / {jump_deg:.1f} deg from the "
+                         "prediction", len(pts), ver, False)
         if not ver.passed:
-            return None, ver.reason, len(pts), ver, ver.undetermined
-        return T_cb, "", len(pts), ver, False
+            return _Step(None, ver.reason, len(pts), ver, ver.undetermined)
+        return _Step(T_cb, "", len(pts), ver, False)
 
     def _crop(self, depth_m, k, T_cb_pred: np.ndarray, T_wc: np.ndarray) -> np.ndarray:
         corners = self._corners @ T_cb_pred[:3, :3].T + T_cb_pred[:3, 3]
@@ -272,15 +283,17 @@ class Tracker:
         due = (self._lost_frames - 1) % self.cfg.reacquire_every == 0
         why, ver, n = "waiting to re-register", None, 0
         if self._T_wb_held is not None and self.cfg.local_reacquire:
-            T_cb, reason, n, ver, undetermined = self._step(depth_m, k, T_wc, self._T_wb_held)
-            if T_cb is not None:
-                self.start(T_cb, T_wc)
-                return TrackResult(TRACKING, "", time.perf_counter() - t0, True, ver, n, T_cb)
-            if undetermined:
+            step = self._step(depth_m, k, T_wc, self._T_wb_held)
+            ver, n = step.verification, step.n_points
+            if step.T_cam_bone is not None:
+                self.start(step.T_cam_bone, T_wc)
+                return TrackResult(TRACKING, "", time.perf_counter() - t0, True, ver, n,
+                                   step.T_cam_bone)
+            if step.undetermined:
                 due = self._lost_frames % self.cfg.hidden_reacquire_every == 0
-                why = f"hidden: {reason}"
+                why = f"hidden: {step.reason}"
             else:
-                why = f"not at the last pose: {reason}"
+                why = f"not at the last pose: {step.reason}"
         if not due:
             return TrackResult(LOST, why, time.perf_counter() - t0, False, ver, n)
         res = register(depth_m, k, self.model, self.roi, T_wc, self.table,
