@@ -7,6 +7,9 @@ cluster (``--backend ray``). Every run keeps its summary (``summary.json``) and 
 as each run finishes (and ``results.parquet`` is written when pyarrow is installed). Re-running
 with the same ``--out`` skips runs that finished successfully, so an interrupted sweep resumes;
 failed runs are recorded with their error, do not stop the others, and are retried on resume.
+A row holds ``run_id``, ``status``, ``error``, ``run_wall_time_s`` [s], ``run_pid`` and
+``run_started_unix_s`` [s since the epoch] (which process ran it, and when), then the swept
+options and the run's summary (a lab run gives one row per planner).
 
 Scenario options that are not swept follow ``--`` and apply to every run, e.g.
 
