@@ -83,18 +83,17 @@ class GroundTruth:
         # "lwr4", "table", ... or the body itself) as an integer label, and whether it is a robot.
         names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(b)) or "world"
                  for b in m.geom_bodyid]
-        self._lwr_geoms = [g for g in range(m.ngeom) if names[g].startswith(LWR4_PREFIX + "/")
-                           and m.geom_contype[g] + m.geom_conaffinity[g] > 0]
-        self._lwr_geom_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}"
-                                for g in self._lwr_geoms]
-        self._ee_geoms = [g for g in self._lwr_geoms if names[g] == f"{LWR4_PREFIX}/ee"]
-        self._lwr_geom_ids = np.array(self._lwr_geoms, dtype=int)
-        self._ee_geom_ids = np.array(self._ee_geoms, dtype=int)
+        # The LWR4+'s collision geoms, and those of its end-effector body (the tool).
+        self._lwr_geom_ids = np.array(
+            [g for g in range(m.ngeom) if names[g].startswith(LWR4_PREFIX + "/")
+             and m.geom_contype[g] + m.geom_conaffinity[g] > 0], dtype=int)
+        self._ee_geom_ids = np.array([g for g in self._lwr_geom_ids
+                                      if names[g] == f"{LWR4_PREFIX}/ee"], dtype=int)
         # (radius, half-length along z) of each: capsules and cylinders as capsules, anything
         # else (the tool's sphere) as its bounding sphere.
         self._ee_shape = [(float(m.geom_size[g, 0]), float(m.geom_size[g, 1]))
                           if int(m.geom_type[g]) in _AXIAL_TYPES
-                          else (float(m.geom_rbound[g]), 0.0) for g in self._ee_geoms]
+                          else (float(m.geom_rbound[g]), 0.0) for g in self._ee_geom_ids]
         # Sample offsets along each geom's axis [m] for the cone test: 5 over a capsule's or a
         # cylinder's half-length, all at the centre for other shapes.
         half = np.where(np.isin(m.geom_type[self._lwr_geom_ids], _AXIAL_TYPES),
@@ -154,7 +153,7 @@ class GroundTruth:
         end-effector (the tool body's collision geoms: its sphere exactly, its cylinder as a
         capsule, at most its 15 mm radius too near at the flat end), 0 where they overlap.
         None without an LWR4+."""
-        if not self._ee_geoms:
+        if not len(self._ee_geom_ids):
             return None
         d = self._sim.data
         ids = self._ee_geom_ids
@@ -174,7 +173,7 @@ class GroundTruth:
         nearer than the camera)? Each collision geom is sampled at 5 points along its axis
         (capsules, cylinders; other shapes at their centre) and widened by its radius
         (conservative)."""
-        if not self._lwr_geoms:
+        if not len(self._lwr_geom_ids):
             return False
         m, d = self._sim.model, self._sim.data
         ids = self._lwr_geom_ids
@@ -197,9 +196,10 @@ class GroundTruth:
         """The obstacle arm's collision geometry, posed in world."""
         m, d = self._sim.model, self._sim.data
         return [
-            GeomState(g, name, int(m.geom_type[g]), m.geom_size[g].copy(),
+            GeomState(int(g), mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g)) or f"geom{g}",
+                      int(m.geom_type[g]), m.geom_size[g].copy(),
                       _T(d.geom_xpos[g], d.geom_xmat[g]))
-            for g, name in zip(self._lwr_geoms, self._lwr_geom_names, strict=True)
+            for g in self._lwr_geom_ids
         ]
 
     def segmentation(self) -> np.ndarray:
