@@ -102,12 +102,13 @@ def figure5_claims(labs: list[dict], ideal: dict[float, tuple[float, float]] | N
                    ) -> list[Claim]:
     """The lab experiment's claims and the issue's lab targets. ``ideal``: {speed: (min, max)}
     of the ideal-camera model's paper / static ratio (context for a miss)."""
-    ratios = lab_ratios(labs)
+    by_metric = {metric: lab_ratios(labs, metric) for metric in DISTANCE_METRICS}
+    ratios, near = by_metric["los_distance_mean_m"], by_metric["los_clearance_mean_m"]
     table = _lab_table(labs)
     out = []
     for v in SLOW_SPEEDS_MPS:
         for metric, reading in DISTANCE_METRICS.items():
-            r = lab_ratios(labs, metric).get(v)
+            r = by_metric[metric].get(v)
             absent = "not run" if v not in table else "not measured"
             context = ""
             if ideal and v in ideal and metric == "los_distance_mean_m":
@@ -119,7 +120,6 @@ def figure5_claims(labs: list[dict], ideal: dict[float, tuple[float, float]] | N
                 f"doubles the static camera's (>= {DOUBLING_THRESHOLD:g}x; {reading})",
                 (absent if r is None else f"{r:.2f}x") + context,
                 _verdict(None if r is None else r >= DOUBLING_THRESHOLD)))
-    near = lab_ratios(labs, "los_clearance_mean_m")
     paper_speeds = [v for v in ratios if v in PAPER_SPEEDS_MPS]
     near_speeds = [v for v in near if v in PAPER_SPEEDS_MPS]
     measured = "tip: " + ", ".join(f"{v:g} m/s {ratios[v]:.2f}x" for v in paper_speeds)
