@@ -394,7 +394,7 @@ def run(args: argparse.Namespace) -> dict:
     finally:
         progress.close()
         if completed and pools:
-            # The workers' exit (~0.5 s each: GL, Open3D and interpreter teardown) runs on a
+            # The workers' exit (0.3-0.5 s each: GL, Open3D and interpreter teardown) runs on a
             # thread while the tables and the report are written; joined below.
             closer = threading.Thread(target=_shutdown_all, args=(pools,))
             closer.start()
