@@ -76,11 +76,13 @@ def _lab_table(labs: Iterable[dict]) -> dict[float, dict[str, dict]]:
     return {float(s["obstacle_speed_mps"]): {r["planner"]: r for r in s["runs"]} for s in labs}
 
 
-# The two readings of "the obstacle's distance to the line of sight" a lab summary carries.
+# The two readings of "the obstacle's distance to the line of sight" a lab summary carries: the
+# issue's, DESIGN.md's and the paper's (the end-effector's nearest point), and one fixed point.
 DISTANCE_METRICS = {
-    "los_distance_mean_m": "the tool tip's distance",
-    "los_clearance_mean_m": "the end-effector's nearest point, 0 while the tool cuts the line",
+    "los_distance_mean_m": "the end-effector's nearest point, 0 while the tool cuts the line",
+    "los_tip_distance_mean_m": "the tool tip's distance",
 }
+_SHORT = {"los_distance_mean_m": "nearest point", "los_tip_distance_mean_m": "tip"}
 
 
 def lab_ratios(labs: Iterable[dict], metric: str = "los_distance_mean_m") -> dict[float, float]:
@@ -98,12 +100,12 @@ def lab_ratios(labs: Iterable[dict], metric: str = "los_distance_mean_m") -> dic
     return out
 
 
-def figure5_claims(labs: list[dict], ideal: dict[float, tuple[float, float]] | None = None
+def figure5_claims(labs: list[dict],
+                   ideal: dict[float, dict[str, tuple[float, float]]] | None = None
                    ) -> list[Claim]:
-    """The lab experiment's claims and the issue's lab targets. ``ideal``: {speed: (min, max)}
-    of the ideal-camera model's paper / static ratio (context for a miss)."""
+    """The lab experiment's claims and the issue's lab targets. ``ideal``: {speed: {metric:
+    (min, max)}} of the ideal-camera model's paper / static ratio (context for each reading)."""
     by_metric = {metric: lab_ratios(labs, metric) for metric in DISTANCE_METRICS}
-    ratios, near = by_metric["los_distance_mean_m"], by_metric["los_clearance_mean_m"]
     table = _lab_table(labs)
     out = []
     for v in SLOW_SPEEDS_MPS:
@@ -111,8 +113,8 @@ def figure5_claims(labs: list[dict], ideal: dict[float, tuple[float, float]] | N
             r = by_metric[metric].get(v)
             absent = "not run" if v not in table else "not measured"
             context = ""
-            if ideal and v in ideal and metric == "los_distance_mean_m":
-                lo, hi = ideal[v]
+            if ideal and metric in ideal.get(v, {}):
+                lo, hi = ideal[v][metric]
                 context = f"; ideal camera, same planner: {lo:.2f}-{hi:.2f}x"
             out.append(Claim(
                 "paper Fig. 5" if v == 0.1 else "issue 6",
@@ -120,24 +122,25 @@ def figure5_claims(labs: list[dict], ideal: dict[float, tuple[float, float]] | N
                 f"doubles the static camera's (>= {DOUBLING_THRESHOLD:g}x; {reading})",
                 (absent if r is None else f"{r:.2f}x") + context,
                 _verdict(None if r is None else r >= DOUBLING_THRESHOLD)))
-    paper_speeds = [v for v in ratios if v in PAPER_SPEEDS_MPS]
-    near_speeds = [v for v in near if v in PAPER_SPEEDS_MPS]
-    measured = "tip: " + ", ".join(f"{v:g} m/s {ratios[v]:.2f}x" for v in paper_speeds)
-    if all(v in ratios for v in (0.3, 0.4)):
-        measured += (f" (at 0.3-0.4 m/s the tip stays {_gain(ratios, (0.3, 0.4))} farther "
-                     "than static's)")
-    if near_speeds:
-        measured += "; nearest point: " + ", ".join(f"{v:g} m/s {near[v]:.2f}x"
-                                                    for v in near_speeds)
-    if len(near_speeds) < 2:
-        measured += "; nearest point: not measured at two speeds"
-    judged = len(paper_speeds) >= 2 and len(near_speeds) >= 2
+    parts, falls = [], []
+    for metric, ratios in by_metric.items():
+        speeds = [v for v in ratios if v in PAPER_SPEEDS_MPS]
+        if len(speeds) < 2:
+            parts.append(f"{_SHORT[metric]}: not measured at two speeds")
+            falls.append(None)
+            continue
+        text = f"{_SHORT[metric]}: " + ", ".join(f"{v:g} m/s {ratios[v]:.2f}x" for v in speeds)
+        if all(v in ratios for v in (0.3, 0.4)):
+            text += (f" (at 0.3-0.4 m/s {_gain(ratios, (0.3, 0.4))} farther than static's, "
+                     f"{ratios[0.4] / ratios[speeds[0]]:.2f} of the advantage at "
+                     f"{speeds[0]:g} m/s left at 0.4)")
+        parts.append(text)
+        falls.append(_decreasing([ratios[v] for v in speeds]))
     out.append(Claim(
         "paper Fig. 5",
         "as the obstacle gets faster the advantage shrinks (paper / static falls with speed, "
         "under each reading)",
-        measured, _verdict(_decreasing([ratios[v] for v in paper_speeds])
-                           and _decreasing([near[v] for v in near_speeds]) if judged else None)))
+        "; ".join(parts), _verdict(None if None in falls else all(falls))))
     vis = {v: (t["paper"]["visible_fraction_min"], t["static"]["visible_fraction_min"])
            for v, t in sorted(table.items()) if "paper" in t and "static" in t
            and all(isinstance(x, (int, float)) and math.isfinite(x)

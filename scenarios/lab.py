@@ -15,11 +15,12 @@ for drawing only.
 
 Metric definitions (DESIGN.md §4):
 
-- the obstacle is the LWR4+ tool tip (the paper used "the point on the end-effector nearest to
-  the LOS" as the planner's input); the line of sight runs from the true bone centre to the
-  true camera. ``los_clearance_*`` measure the end-effector's nearest surface point instead
-  (0 while the tool cuts the line of sight), the other reading of "the obstacle's nearest
-  point to the line of sight";
+- the obstacle's distance to the line of sight (``los_distance_*``) is that of the LWR4+
+  end-effector's nearest point (its collision geometry; 0 while the tool cuts the line of
+  sight), as the issue, DESIGN.md and the paper define it (the paper: "the point on the
+  end-effector that was closest to the LOS" was the obstacle, and its distance to the LOS is
+  Figure 5). ``los_tip_distance_*`` measure one fixed point, the tool tip, instead; angle(a, b)
+  points b at the tip. The line of sight runs from the true bone centre to the true camera;
 - "during the crossing" is while the tip is inside the cone of the camera's start pose (within
   one cone radius of the crossing point along its line);
 - the visible fraction compares the bone pixels seen with those of an unobstructed view;
@@ -46,9 +47,9 @@ NAME = "lab"
 HELP = "the paper's lab experiment: register, track, watch the cone, escape the LWR4+"
 PLOTS = ["los_distance_m", "angle_ab_deg", "visible_fraction", "registration_error_mm",
          "obstacle_detected"]
-# Plots shown in another's view: the end-effector's nearest-point distance beside the tip's;
+# Plots shown in another's view: the tool tip's distance beside the nearest point's;
 # the cone watch's detection (0/1) beside the truth (any LWR4+ geom in the cone) and tracking.
-PLOTS_WITH = {"los_distance_m": ("los_clearance_m",),
+PLOTS_WITH = {"los_distance_m": ("los_tip_distance_m",),
               "obstacle_detected": ("obstacle_in_cone_truth", "tracking")}
 DEFAULT_HANDEYE = common.DEFAULT_OUT_DIR / "handeye.json"
 TRE_VERTICES = 2000
@@ -122,8 +123,8 @@ class Series:
     """Per-tick metrics of one planner's run (truth-derived, for the summary and the figure)."""
 
     t_s: list[float] = field(default_factory=list)
-    los_m: list[float] = field(default_factory=list)
-    clear_m: list[float] = field(default_factory=list)
+    los_m: list[float] = field(default_factory=list)  # end-effector's nearest point [m]
+    tip_m: list[float] = field(default_factory=list)  # the tool tip's distance [m]
     angle_deg: list[float] = field(default_factory=list)
     in_crossing: list[bool] = field(default_factory=list)
     visible: list[float] = field(default_factory=list)
@@ -135,7 +136,7 @@ def save_series(series: dict[str, Series], path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(path, **{f"{p}/{k}": np.asarray(getattr(s, k), dtype=float)
                                  for p, s in series.items()
-                                 for k in ("t_s", "los_m", "angle_deg")})
+                                 for k in ("t_s", "los_m", "tip_m", "angle_deg")})
 
 
 def load_series(path: Path) -> dict[str, Series]:
@@ -387,8 +388,8 @@ class PlannerRun:
         cam = tr.T_world_cam[:3, 3]
         tip = tr.obstacle_tip_world_m
         s.t_s.append(self.sim.time_s)
-        s.los_m.append(_los_distance(tip, target, cam))
-        s.clear_m.append(tr.end_effector_clearance_m(target, cam))
+        s.los_m.append(tr.end_effector_clearance_m(target, cam))
+        s.tip_m.append(_los_distance(tip, target, cam))
         s.angle_deg.append(_angle_deg(cam - target, tip - target))
         inside = np.linalg.norm(tip - self.crossing_centre) <= self.crossing_radius
         s.in_crossing.append(bool(inside))
@@ -446,8 +447,8 @@ class PlannerRun:
 
     def summary(self, wall_s: float) -> dict:
         s = self.series
-        los = np.array(s.los_m)
-        clear = np.array(s.clear_m, dtype=float)
+        los = np.array(s.los_m, dtype=float)
+        tip = np.array(s.tip_m)
         crossing = np.array(s.in_crossing)
         ang = np.array(s.angle_deg)
         vis = np.array(s.visible) if s.visible else np.array([np.nan])
@@ -460,8 +461,8 @@ class PlannerRun:
             "planner": self.planner_name,
             "los_distance_mean_m": float(los[crossing].mean()) if crossing.any() else None,
             "los_distance_min_m": float(los[crossing].min()) if crossing.any() else None,
-            "los_clearance_mean_m": float(clear[crossing].mean()) if crossing.any() else None,
-            "los_clearance_min_m": float(clear[crossing].min()) if crossing.any() else None,
+            "los_tip_distance_mean_m": float(tip[crossing].mean()) if crossing.any() else None,
+            "los_tip_distance_min_m": float(tip[crossing].min()) if crossing.any() else None,
             "angle_min_deg": float(ang.min()),
             "visible_fraction_min": float(np.nanmin(vis)),
             "visible_fraction_mean": float(np.nanmean(vis)),
@@ -496,7 +497,7 @@ def _make_ik(kind: str, scene):
 
 def _record_plots(rec, run: PlannerRun, prefix: str) -> None:
     s = run.series
-    values = {f"{prefix}los_distance_m": s.los_m[-1], f"{prefix}los_clearance_m": s.clear_m[-1],
+    values = {f"{prefix}los_distance_m": s.los_m[-1], f"{prefix}los_tip_distance_m": s.tip_m[-1],
               f"{prefix}angle_ab_deg": s.angle_deg[-1],
               f"{prefix}registration_error_mm": s.reg_err_mm[-1]}
     if s.visible:

@@ -15,8 +15,9 @@ mode of the paper simulation does for Figure 3:
   it sees the exact point of the tool nearest to the line of sight (the paper's input) and that
   point's angular velocity about the target, and turns the camera at exactly
   ``camera_speed_dps``;
-- the metrics are the lab's: the tip's distance to the line of sight (target to camera),
-  averaged while the tip is within one cone radius of the crossing point.
+- the metrics are the lab's: the distance of the tool's nearest point to the line of sight
+  (target to camera; 0 while the sphere cuts it) and the tip's, averaged while the tip is within
+  one cone radius of the crossing point.
 
 It is ideal in what the planner knows and in how the camera moves, not an upper bound of the
 lab: the outcome depends on when the planner first reacts, in both directions (at 0.15 m/s a
@@ -92,7 +93,8 @@ class KinematicCrossing:
 
     planner: str
     t_s: np.ndarray
-    los_m: np.ndarray
+    los_m: np.ndarray  # the tool's nearest point to the line of sight [m]
+    tip_m: np.ndarray  # the tip's distance to the line of sight [m]
     in_crossing: np.ndarray
     reacting: np.ndarray
     camera_m: np.ndarray
@@ -104,6 +106,14 @@ class KinematicCrossing:
     @property
     def los_distance_min_m(self) -> float:
         return float(self.los_m[self.in_crossing].min())
+
+    @property
+    def los_tip_distance_mean_m(self) -> float:
+        return float(self.tip_m[self.in_crossing].mean())
+
+    @property
+    def los_tip_distance_min_m(self) -> float:
+        return float(self.tip_m[self.in_crossing].min())
 
     @property
     def camera_turn_deg(self) -> float:
@@ -160,13 +170,15 @@ def run_crossing(cfg: LabKinematicConfig, planner: str = "paper") -> KinematicCr
 
     cam = cfg.camera_distance_m * a_hat0
     los = np.zeros(n)
+    tip_los = np.zeros(n)
     reacting = np.zeros(n, dtype=bool)
     cams = np.zeros((n, 3))
     seen: list[tuple[np.ndarray, bool]] = []  # the planner's view per tick: (b, inside)
     for j in range(n):
         cams[j] = cam
-        los[j] = _los_distance(tips[j], cam)
+        tip_los[j] = _los_distance(tips[j], cam)
         centre = tips[j] + cfg.tool_radius_m * UP
+        los[j] = max(0.0, _los_distance(centre, cam) - cfg.tool_radius_m)
         b = _nearest_on_tool(centre, cam, cfg.tool_radius_m)
         inside = _tool_in_cone(centre, cam, cfg.tool_radius_m, half)
         seen.append((b, inside))
@@ -180,20 +192,32 @@ def run_crossing(cfg: LabKinematicConfig, planner: str = "paper") -> KinematicCr
         reacting[j] = bool(np.any(omega))
         cam = rotate_about(cam, omega, cfg.dt_s)
     in_crossing = np.linalg.norm(tips - crossing, axis=1) <= r
-    for arr in (t, los, in_crossing, reacting, cams):
+    for arr in (t, los, tip_los, in_crossing, reacting, cams):
         arr.setflags(write=False)
-    return KinematicCrossing(planner, t, los, in_crossing, reacting, cams)
+    return KinematicCrossing(planner, t, los, tip_los, in_crossing, reacting, cams)
+
+
+# The two readings of the obstacle's distance to the line of sight (as in a lab summary).
+METRICS = ("los_distance_mean_m", "los_tip_distance_mean_m")
+
+
+def _ratio(value: float, base: float) -> float | None:
+    return value / base if base > 0 else None
 
 
 def compare(cfg: LabKinematicConfig, planners: tuple[str, ...] = ("static", "paper")) -> dict:
-    """``{planner: {los_distance_mean_m, los_distance_min_m, camera_turn_deg, ratio}}``, the
-    ratio being the mean distance over the first planner's (the baseline)."""
+    """``{planner: {los_distance_mean_m, los_distance_min_m, los_tip_distance_mean_m,
+    los_tip_distance_min_m, camera_turn_deg, ratio, tip_ratio}}``: ``ratio`` is the mean
+    nearest-point distance over the first planner's (the baseline), ``tip_ratio`` the tip's."""
     runs = {p: run_crossing(cfg, p) for p in planners}
-    base = runs[planners[0]].los_distance_mean_m
+    base = runs[planners[0]]
     return {p: {"los_distance_mean_m": c.los_distance_mean_m,
                 "los_distance_min_m": c.los_distance_min_m,
+                "los_tip_distance_mean_m": c.los_tip_distance_mean_m,
+                "los_tip_distance_min_m": c.los_tip_distance_min_m,
                 "camera_turn_deg": c.camera_turn_deg,
-                "ratio": c.los_distance_mean_m / base if base > 0 else None}
+                "ratio": _ratio(c.los_distance_mean_m, base.los_distance_mean_m),
+                "tip_ratio": _ratio(c.los_tip_distance_mean_m, base.los_tip_distance_mean_m)}
             for p, c in runs.items()}
 
 
@@ -201,11 +225,24 @@ def compare(cfg: LabKinematicConfig, planners: tuple[str, ...] = ("static", "pap
 REACTION_DELAYS_S = tuple(round(0.01 * k, 3) for k in range(11))
 
 
-def paper_ratio_range(speed_mps: float, delays_s: tuple[float, ...] = REACTION_DELAYS_S,
-                      planner: str = "paper", **overrides) -> tuple[float, float]:
-    """(min, max) over ``delays_s`` of ``planner``'s mean LOS distance over static's [-]."""
+def paper_ratio_ranges(speed_mps: float, delays_s: tuple[float, ...] = REACTION_DELAYS_S,
+                       planner: str = "paper", **overrides) -> dict[str, tuple[float, float]]:
+    """``{metric: (min, max)}`` over ``delays_s`` of ``planner``'s mean distance over static's,
+    for each of :data:`METRICS` [-]."""
     base = run_crossing(LabKinematicConfig(speed_mps=speed_mps, **overrides), "static")
-    ratios = [run_crossing(LabKinematicConfig(speed_mps=speed_mps, reaction_delay_s=d,
-                                              **overrides), planner).los_distance_mean_m
-              / base.los_distance_mean_m for d in delays_s]
-    return min(ratios), max(ratios)
+    runs = [run_crossing(LabKinematicConfig(speed_mps=speed_mps, reaction_delay_s=d,
+                                            **overrides), planner) for d in delays_s]
+    out = {}
+    for metric in METRICS:
+        ratios = [getattr(c, metric) / getattr(base, metric) for c in runs]
+        out[metric] = (min(ratios), max(ratios))
+    return out
+
+
+def paper_ratio_range(speed_mps: float, delays_s: tuple[float, ...] = REACTION_DELAYS_S,
+                      planner: str = "paper", metric: str = "los_distance_mean_m",
+                      **overrides) -> tuple[float, float]:
+    """(min, max) over ``delays_s`` of ``planner``'s mean ``metric`` over static's [-]."""
+    if metric not in METRICS:
+        raise ValueError(f"metric {metric!r} is not allowed; allowed: {', '.join(METRICS)}")
+    return paper_ratio_ranges(speed_mps, delays_s, planner, **overrides)[metric]

@@ -112,9 +112,9 @@ def run(args: argparse.Namespace) -> dict:
                              out / "figure5.png")
     for s in labs:
         (out / f"lab_{s['obstacle_speed_mps']:g}mps.json").write_text(json.dumps(s, default=str))
-    from scenarios.lab_kinematic import REACTION_DELAYS_S, paper_ratio_range
+    from scenarios.lab_kinematic import REACTION_DELAYS_S, paper_ratio_ranges
 
-    ideal = {s["obstacle_speed_mps"]: paper_ratio_range(s["obstacle_speed_mps"]) for s in labs}
+    ideal = {s["obstacle_speed_mps"]: paper_ratio_ranges(s["obstacle_speed_mps"]) for s in labs}
     report = write_report(out, fig3, robot, labs, ideal, REACTION_DELAYS_S)
     return {"scenario": NAME, "out": str(out), "figure3": str(out / "figure3.png"),
             "figure5": str(fig5), "report": str(report), "lab_runs": len(labs),
@@ -133,7 +133,7 @@ def _num(v: float | None) -> str:
 
 
 def write_report(out: Path, fig3: dict, robot: dict | None, labs: list[dict],
-                 ideal: dict[float, tuple[float, float]] | None = None,
+                 ideal: dict[float, dict[str, tuple[float, float]]] | None = None,
                  ideal_delays_s: tuple[float, ...] = ()) -> Path:
     from scenarios import claims
 
@@ -158,27 +158,28 @@ def write_report(out: Path, fig3: dict, robot: dict | None, labs: list[dict],
             lines.append(f"| {c['speed_ratio']:g} | {c['offset_deg']:g} | {c['planner']} | "
                          f"{red} |")
     lines += ["", "## Figure 5: lab experiment", "",
-              "Tip: the LWR4+ tool tip's distance to the line of sight; nearest: the "
-              "end-effector's nearest point (0 while the tool cuts the line). Means over the "
-              "crossing.", "",
-              "| speed [m/s] | planner | tip [mm] | nearest [mm] | min angle [deg] | "
+              "Nearest: the LWR4+ end-effector's nearest point to the line of sight (0 while "
+              "the tool cuts the line; `los_distance_mean_m`, the issue's and the paper's "
+              "definition); tip: the tool tip's distance (`los_tip_distance_mean_m`). Means "
+              "over the crossing.", "",
+              "| speed [m/s] | planner | nearest [mm] | tip [mm] | min angle [deg] | "
               "visible min | reg. error median / max [mm] | contacts |",
               "|---|---|---|---|---|---|---|---|"]
-    ratios = claims.lab_ratios(labs)
-    near_ratios = claims.lab_ratios(labs, "los_clearance_mean_m")
+    near_ratios = claims.lab_ratios(labs)
+    tip_ratios = claims.lab_ratios(labs, "los_tip_distance_mean_m")
     for s in labs:
         v = s["obstacle_speed_mps"]
         for r in s["runs"]:
-            los, near = r["los_distance_mean_m"], r.get("los_clearance_mean_m")
+            near, tip = r["los_distance_mean_m"], r.get("los_tip_distance_mean_m")
             lines.append(
                 f"| {v:g} | {r['planner']} | "
-                f"{'' if los is None else f'{los * 1e3:.1f}'} | "
-                f"{'' if near is None else f'{near * 1e3:.1f}'} | {r['angle_min_deg']:.2f} | "
+                f"{'' if near is None else f'{near * 1e3:.1f}'} | "
+                f"{'' if tip is None else f'{tip * 1e3:.1f}'} | {r['angle_min_deg']:.2f} | "
                 f"{r['visible_fraction_min']:.2f} | {_num(r['registration_error_mm_median'])} / "
                 f"{_num(r['registration_error_mm_max'])} | {r['arm_contacts']} |")
-        if v in ratios:
-            near = f"{near_ratios[v]:.2f}x" if v in near_ratios else ""
-            lines.append(f"|  | paper / static | {ratios[v]:.2f}x | {near} | | | | |")
+        if v in near_ratios or v in tip_ratios:
+            cells = [f"{d[v]:.2f}x" if v in d else "" for d in (near_ratios, tip_ratios)]
+            lines.append(f"|  | paper / static | {cells[0]} | {cells[1]} | | | | |")
     if ideal:
         delays = (f"{min(ideal_delays_s) * 1e3:.0f}-{max(ideal_delays_s) * 1e3:.0f} ms "
                   f"({len(ideal_delays_s)} values)") if ideal_delays_s else "one delay"
@@ -189,10 +190,16 @@ def write_report(out: Path, fig3: dict, robot: dict | None, labs: list[dict],
                   "perfect knowledge and motion (not a bound: the outcome depends on when it "
                   "first reacts). Where the lab's measured ratio falls below it, perception, "
                   "the IK and the arm cost the difference.", "",
-                  "| speed [m/s] | lab, measured (tip) | ideal camera (tip) |", "|---|---|---|"]
-        for v, (lo, hi) in sorted(ideal.items()):
-            meas = f"{ratios[v]:.2f}x" if v in ratios else ""
-            lines.append(f"| {v:g} | {meas} | {lo:.2f}-{hi:.2f}x |")
+                  "| speed [m/s] | lab (nearest) | ideal camera (nearest) | lab (tip) | "
+                  "ideal camera (tip) |", "|---|---|---|---|---|"]
+        for v, ranges in sorted(ideal.items()):
+            cells = []
+            for measured, metric in ((near_ratios, "los_distance_mean_m"),
+                                     (tip_ratios, "los_tip_distance_mean_m")):
+                cells.append(f"{measured[v]:.2f}x" if v in measured else "")
+                lo, hi = ranges[metric]
+                cells.append(f"{lo:.2f}-{hi:.2f}x")
+            lines.append(f"| {v:g} | " + " | ".join(cells) + " |")
     path = out / "REPORT.md"
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -14,11 +14,13 @@ def _cases(reductions: dict[tuple[float, float], float]) -> list[dict]:
 
 
 def _lab(speed: float, static_mm: float, paper_mm: float, vis=(0.6, 0.9), err=(0.8, 1.4),
-         contacts: int = 0, clearance_mm=(8.0, 40.0)) -> dict:
-    def run(planner, los_mm, v):
-        clear = clearance_mm[planner == "paper"]
-        return {"planner": planner, "los_distance_mean_m": los_mm / 1e3,
-                "los_clearance_mean_m": clear / 1e3,
+         contacts: int = 0, nearest_mm=(8.0, 40.0)) -> dict:
+    """``static_mm``/``paper_mm``: the tip's mean distances; ``nearest_mm``: the nearest
+    point's (static, paper)."""
+    def run(planner, tip_mm, v):
+        near = nearest_mm[planner == "paper"]
+        return {"planner": planner, "los_tip_distance_mean_m": tip_mm / 1e3,
+                "los_distance_mean_m": near / 1e3,
                 "visible_fraction_min": v, "registration_error_mm_median": err[0],
                 "registration_error_mm_max": err[1], "arm_contacts": contacts,
                 "joint_limit_violations": 0}
@@ -47,21 +49,29 @@ def test_faster_obstacles_doing_better_fails_the_third_claim():
 
 
 def test_figure5_claims_judge_each_target():
-    labs = [_lab(0.1, 33.0, 70.0, clearance_mm=(8.0, 60.0)), _lab(0.15, 33.0, 50.0),
-            _lab(0.2, 33.0, 45.0, clearance_mm=(8.0, 30.0)),
-            _lab(0.3, 33.0, 40.0, clearance_mm=(8.0, 20.0)),
-            _lab(0.4, 33.0, 37.0, clearance_mm=(8.0, 12.0))]
-    out = claims.figure5_claims(labs, ideal={0.15: (1.4, 1.7)})
+    labs = [_lab(0.1, 33.0, 70.0, nearest_mm=(8.0, 60.0)), _lab(0.15, 33.0, 50.0),
+            _lab(0.2, 33.0, 45.0, nearest_mm=(8.0, 30.0)),
+            _lab(0.3, 33.0, 40.0, nearest_mm=(8.0, 20.0)),
+            _lab(0.4, 33.0, 37.0, nearest_mm=(8.0, 12.0))]
+    out = claims.figure5_claims(labs, ideal={0.15: {"los_tip_distance_mean_m": (1.4, 1.7),
+                                                    "los_distance_mean_m": (4.0, 4.5)}})
     tip = {c.claim.split(" the ")[0]: c for c in out if "tool tip" in c.claim}
     near = {c.claim.split(" the ")[0]: c for c in out if "nearest point" in c.claim}
     assert tip["at 0.1 m/s"].verdict == claims.HOLDS
     assert tip["at 0.15 m/s"].verdict == claims.FAILS
     assert tip["at 0.15 m/s"].measured == "1.52x; ideal camera, same planner: 1.40-1.70x"
-    assert near["at 0.15 m/s"].measured == "5.00x"  # 40 / 8 mm: each reading judged alone
+    # 40 / 8 mm: each reading judged alone, each with its own ideal range
+    assert near["at 0.15 m/s"].measured == "5.00x; ideal camera, same planner: 4.00-4.50x"
     assert near["at 0.15 m/s"].verdict == claims.HOLDS
+    assert near["at 0.1 m/s"].measured == "7.50x"  # no ideal range given for 0.1 m/s
     verdicts = [c.verdict for c in claims.figure5_claims(labs)]
-    assert verdicts == [claims.HOLDS, claims.HOLDS, claims.FAILS, claims.HOLDS, claims.HOLDS,
+    # nearest point then tip at 0.1 and 0.15 m/s, the trend, visibility, error, safety
+    assert verdicts == [claims.HOLDS, claims.HOLDS, claims.HOLDS, claims.FAILS, claims.HOLDS,
                         claims.HOLDS, claims.HOLDS, claims.HOLDS]
+    trend = out[4].measured
+    assert trend.startswith("nearest point: 0.1 m/s 7.50x, 0.2 m/s 3.75x, 0.3 m/s 2.50x, "
+                            "0.4 m/s 1.50x (at 0.3-0.4 m/s 150 % and 50 % farther than "
+                            "static's, 0.20 of the advantage at 0.1 m/s left at 0.4); tip: ")
 
 
 @pytest.mark.parametrize(("change", "index"), [
@@ -75,8 +85,8 @@ def test_figure5_failures_are_reported(change, index):
 
 
 def test_the_trend_must_hold_under_both_readings():
-    labs = [_lab(0.1, 33.0, 70.0, clearance_mm=(8.0, 20.0)),
-            _lab(0.4, 33.0, 37.0, clearance_mm=(8.0, 30.0))]  # tip shrinks, nearest grows
+    labs = [_lab(0.1, 33.0, 70.0, nearest_mm=(8.0, 20.0)),
+            _lab(0.4, 33.0, 37.0, nearest_mm=(8.0, 30.0))]  # tip shrinks, nearest grows
     c = claims.figure5_claims(labs)[4]
     assert c.verdict == claims.FAILS
     assert "nearest point: 0.1 m/s 2.50x, 0.4 m/s 3.75x" in c.measured
@@ -106,8 +116,8 @@ def test_a_weak_off_axis_case_fails_the_second_claim():
 
 
 def test_a_static_clearance_of_zero_is_an_unbounded_ratio():
-    labs = [_lab(0.1, 33.0, 70.0, clearance_mm=(0.0, 40.0))]
-    assert claims.lab_ratios(labs, "los_clearance_mean_m") == {0.1: float("inf")}
+    labs = [_lab(0.1, 33.0, 70.0, nearest_mm=(0.0, 40.0))]
+    assert claims.lab_ratios(labs) == {0.1: float("inf")}
     near = [c for c in claims.figure5_claims(labs) if "nearest point" in c.claim][0]
     assert near.verdict == claims.HOLDS
 
@@ -115,9 +125,10 @@ def test_a_static_clearance_of_zero_is_an_unbounded_ratio():
 def test_a_run_without_the_metric_is_not_measured_rather_than_not_run():
     lab = _lab(0.1, 33.0, 70.0)
     for r in lab["runs"]:
-        r["los_clearance_mean_m"] = None
+        r["los_distance_mean_m"] = None
     out = claims.figure5_claims([lab, _lab(0.4, 33.0, 37.0)])
-    assert out[1].measured == "not measured" and out[1].verdict == claims.UNMEASURED
+    assert out[0].measured == "not measured" and out[0].verdict == claims.UNMEASURED
+    assert out[1].verdict == claims.HOLDS  # the tip's reading is still there
     assert out[4].verdict == claims.UNMEASURED  # the nearest-point trend lacks a speed
     assert "nearest point: not measured at two speeds" in out[4].measured
 

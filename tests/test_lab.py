@@ -25,10 +25,11 @@ def test_short_lab_run_writes_summary_figure_and_recording(tmp_path):
     for r in runs.values():
         assert r["arm_contacts"] == 0 and r["joint_limit_violations"] == 0
         assert r["registration_error_mm_median"] < 2.0
-        assert r["los_distance_mean_m"] is not None
+        assert r["los_tip_distance_mean_m"] is not None
         # The tip is a point of the tool's surface: the nearest one is never farther.
-        assert 0.0 <= r["los_clearance_mean_m"] <= r["los_distance_mean_m"]
-    assert runs["static"]["los_clearance_min_m"] == 0.0  # the tool cuts the still line of sight
+        assert 0.0 <= r["los_distance_mean_m"] <= r["los_tip_distance_mean_m"]
+        assert r["los_distance_min_m"] <= r["los_tip_distance_min_m"]
+    assert runs["static"]["los_distance_min_m"] == 0.0  # the tool cuts the still line of sight
     # The escape moves the camera: the obstacle never gets as close to the line of sight.
     assert runs["paper"]["angle_min_deg"] > runs["static"]["angle_min_deg"]
     assert (tmp_path / "he.json").exists()  # the start-up calibration was stored

@@ -18,15 +18,25 @@ def test_static_camera_sees_the_straight_crossing_geometry():
     c = run_crossing(cfg, "static")
     r = cfg.crossing_radius_m
     assert r == pytest.approx(0.25 * math.tan(math.radians(15.0)))
-    assert c.los_distance_mean_m == pytest.approx(r / 2, rel=0.01)
-    assert c.los_distance_min_m <= cfg.speed_mps * cfg.dt_s
+    assert c.los_tip_distance_mean_m == pytest.approx(r / 2, rel=0.01)
+    assert c.los_tip_distance_min_m <= cfg.speed_mps * cfg.dt_s
+    # The tool sphere (0.04 m) sits on the tip, so it cuts the line of sight mid-crossing.
+    assert c.los_distance_min_m == 0.0
+    assert np.all(c.los_m <= c.tip_m)
     assert not c.reacting.any()
     assert np.all(c.camera_m == c.camera_m[0])
 
 
 def test_offset_is_the_static_minimum():
-    c = run_crossing(LabKinematicConfig(speed_mps=0.2, crossing_offset_m=0.03), "static")
-    assert c.los_distance_min_m == pytest.approx(0.03, abs=1e-6)
+    cfg = LabKinematicConfig(speed_mps=0.2, crossing_offset_m=0.08)
+    c = run_crossing(cfg, "static")
+    assert c.los_tip_distance_min_m == pytest.approx(0.08, abs=1e-6)
+    # The sphere's centre is r above the tip; with the view tilted 30 deg from the vertical that
+    # brings it r sin 30 deg nearer the line (the offset is toward the line's lower side), and
+    # its surface is r nearer still.
+    r = cfg.tool_radius_m
+    expected = 0.08 - r * math.sin(math.radians(cfg.view_tilt_deg)) - r
+    assert c.los_distance_min_m == pytest.approx(expected, abs=1e-6)
 
 
 def test_camera_stays_on_its_sphere_at_no_more_than_its_speed():
@@ -79,10 +89,28 @@ def test_more_camera_speed_helps_a_slow_crossing():
     assert 1.0 < slow < fast
 
 
-def test_the_advantage_shrinks_with_obstacle_speed():
-    ratios = [compare(LabKinematicConfig(speed_mps=v))["paper"]["ratio"] for v in (0.1, 0.4)]
-    assert ratios[0] > 1.8  # slow: the camera keeps ahead (2.2x measured)
+@pytest.mark.parametrize("key", ["ratio", "tip_ratio"])
+def test_the_advantage_shrinks_with_obstacle_speed(key):
+    ratios = [compare(LabKinematicConfig(speed_mps=v))["paper"][key] for v in (0.1, 0.4)]
+    assert ratios[0] > 1.8  # slow: the camera keeps ahead (tip: 2.2x measured)
     assert 1.0 < ratios[1] < ratios[0]
+
+
+def test_ratio_ranges_cover_each_delay_and_name_a_bad_metric():
+    from scenarios.lab_kinematic import paper_ratio_range, paper_ratio_ranges
+
+    delays = (0.0, 0.03)
+    ranges = paper_ratio_ranges(0.2, delays)
+    base = run_crossing(LabKinematicConfig(speed_mps=0.2), "static")
+    for metric, (lo, hi) in ranges.items():
+        each = [getattr(run_crossing(LabKinematicConfig(speed_mps=0.2, reaction_delay_s=d),
+                                     "paper"), metric) / getattr(base, metric) for d in delays]
+        assert (lo, hi) == (min(each), max(each))
+    assert paper_ratio_range(0.2, delays) == ranges["los_distance_mean_m"]
+    with pytest.raises(ValueError) as err:
+        paper_ratio_range(0.2, delays, metric="tip")
+    assert str(err.value) == ("metric 'tip' is not allowed; allowed: los_distance_mean_m, "
+                              "los_tip_distance_mean_m")
 
 
 @pytest.mark.parametrize(("field", "value", "message"), [
