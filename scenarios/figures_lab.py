@@ -22,14 +22,14 @@ def plot_figure5(series: dict, obstacle_speed_mps: float, path: Path,
     for name, s in series.items():
         style = dict(color="black", linestyle="--") if name == "static" else dict(linestyle="-")
         t = np.asarray(s.t_s)
-        line, = ax1.plot(t, 1e3 * np.asarray(s.los_m), label=name, **style)
+        line, = ax1.plot(t, 1e3 * np.asarray(s.los_m), label=f"{name}, nearest point", **style)
         if len(getattr(s, "tip_m", ())) == len(t):
             ax1.plot(t, 1e3 * np.asarray(s.tip_m), color=line.get_color(), alpha=0.35,
                      linewidth=1, linestyle=style["linestyle"], label=f"{name}, tool tip")
         ax2.plot(t, np.asarray(s.angle_deg), label=name, **style)
     ax2.axhline(half_angle_deg, color="black", linestyle=":",
                 label=f"cone boundary ({2 * half_angle_deg:g}° apex)")
-    ax1.set_ylabel("end-effector to line of sight [mm]")
+    ax1.set_ylabel("distance to line of sight [mm]")
     ax2.set_ylabel("angle(a, b) [deg]")
     ax2.set_xlabel("time [s]")
     ax1.set_title(f"lab experiment, obstacle at {obstacle_speed_mps:g} m/s")
@@ -61,8 +61,8 @@ def plot_figure5_grid(series_by_speed: dict, path: Path, half_angle_deg: float =
         for name, s in series_by_speed[v].items():
             style = dict(color="black", linestyle="--") if name == "static" else {}
             t = np.asarray(s.t_s)
-            top.plot(t, 1e3 * np.asarray(s.los_m), label=name, **style)
-            bottom.plot(t, np.asarray(s.angle_deg), label=name, **style)
+            top.plot(t, 1e3 * np.asarray(s.los_m), label=f"{name}, nearest point", **style)
+            bottom.plot(t, np.asarray(s.angle_deg), label=f"{name}, nearest point", **style)
         bottom.axhline(half_angle_deg, color="black", linestyle=":", linewidth=1)
         top.set_title(f"({letter}) {v:g} m/s")
         bottom.set_xlabel("time [s]")
