@@ -385,9 +385,14 @@ class RecorderConfig:
     """Body poses are buffered and sent with `send_columns` every this many frames. Measured
     (docs/recording.md): 40 bodies cost 3.2 ms/frame logged one by one, 0.38 ms/frame in
     batches of 20."""
-    pose_max_buffer_s: float = 0.5
-    """...or once the oldest buffered frame is this old [s, wall clock], whichever comes first,
-    so a run that is killed loses at most this much (checked on each `log_body_poses`)."""
+    scalar_batch_frames: int = 20
+    """Plot scalars are buffered and sent with `send_columns` every this many `log_scalars`
+    calls. Measured (docs/recording.md): the lab's 8 plots cost 0.9 ms/frame logged one by
+    one."""
+    max_buffer_s: float = 0.5
+    """...or once the oldest buffered frame (poses or scalars) is this old [s, wall clock],
+    whichever comes first, so a run that is killed loses at most this much (checked on each
+    `log_body_poses` and `log_scalars`)."""
     close_timeout_s: float = 10.0
     """How long `close()` waits for the sinks to take the last data [s]."""
 
@@ -422,8 +427,9 @@ class Recorder:
             raise ValueError(f"give spawn=True or connect={connect!r}, not both")
         if save_path is None and not spawn and connect is None:
             raise ValueError("Recorder needs a sink: give save_path, spawn=True or connect=<url>")
-        if config.pose_batch_frames < 1:
-            raise ValueError(f"pose_batch_frames must be >= 1, got {config.pose_batch_frames}")
+        for field_name in ("pose_batch_frames", "scalar_batch_frames"):
+            if getattr(config, field_name) < 1:
+                raise ValueError(f"{field_name} must be >= 1, got {getattr(config, field_name)}")
         sinks: list[object] = []
         self.save_path: Path | None = None
         if save_path is not None:
@@ -452,6 +458,9 @@ class Recorder:
         self._pose_pos: list[np.ndarray] = []
         self._pose_quat: list[np.ndarray] = []
         self._pose_first_wall = 0.0
+        self._scalars: dict[str, tuple[list[float], list[float]]] = {}  # path -> (times, values)
+        self._scalar_calls = 0
+        self._scalar_first_wall = 0.0
         self._log(WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
     # -- lifecycle --
@@ -472,9 +481,11 @@ class Recorder:
         self.close()
 
     def flush(self) -> None:
-        """Send buffered body poses and wait until the sinks have everything logged so far."""
+        """Send buffered poses and scalars, and wait until the sinks have everything logged so
+        far."""
         self._check_open()
         self._flush_poses()
+        self._flush_scalars()
         self._rec.flush(timeout_sec=self.config.close_timeout_s)
 
     def close(self) -> None:
@@ -488,6 +499,7 @@ class Recorder:
         self._closed = True
         try:
             self._flush_poses()
+            self._flush_scalars()
             self._rec.flush(timeout_sec=self.config.close_timeout_s)
         except RuntimeError as e:  # rerun raises RuntimeError when a gRPC sink cannot connect
             warnings.warn(f"rerun flush failed while closing: {e}", RuntimeWarning, stacklevel=2)
@@ -620,7 +632,7 @@ class Recorder:
         """Log T_W_body of every body (except the world body) from `data.xpos` / `data.xquat`.
 
         Buffered: sent with rerun's columnar API every `config.pose_batch_frames` frames or
-        `config.pose_max_buffer_s` of wall time, and by `flush()` / `close()`.
+        `config.max_buffer_s` of wall time, and by `flush()` / `close()`.
         """
         self._check_open()
         t = float(sim_time_s)
@@ -642,7 +654,7 @@ class Recorder:
         self._pose_quat.append(quat_wxyz_to_xyzw(data.xquat[1:]).astype(np.float32))
         if (
             len(self._pose_t) >= self.config.pose_batch_frames
-            or time.monotonic() - self._pose_first_wall >= self.config.pose_max_buffer_s
+            or time.monotonic() - self._pose_first_wall >= self.config.max_buffer_s
         ):
             self._flush_poses()
 
@@ -748,14 +760,42 @@ class Recorder:
     # -- plots --
 
     def log_scalars(self, sim_time_s: float, **values: float) -> None:
-        """Log each keyword as the scalar `plots/<name>` (NaN allowed: a gap in the plot)."""
+        """Log each keyword as the scalar `plots/<name>` (NaN allowed: a gap in the plot).
+
+        Buffered like the body poses: sent with rerun's columnar API every
+        `config.scalar_batch_frames` calls or `config.max_buffer_s` of wall time, and by
+        `flush()` / `close()`.
+        """
         self._check_open()
+        t = float(sim_time_s)
+        if not math.isfinite(t) or t < 0.0:
+            raise ValueError(f"sim_time_s must be finite and >= 0, got {sim_time_s!r}")
         for name, v in values.items():
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
                 raise TypeError(f"scalar {name!r} must be a real number, got {v!r}")
-        self._set_time(sim_time_s)
-        for name, v in values.items():
-            self._log(plot_path(name), rr.Scalars(float(v)))
+        paths = [plot_path(name) for name in values]  # raises on a bad name before buffering
+        if not self._scalar_calls:
+            self._scalar_first_wall = time.monotonic()
+        self._scalar_calls += 1
+        for path, v in zip(paths, values.values(), strict=True):
+            times, vals = self._scalars.setdefault(path, ([], []))
+            times.append(t)
+            vals.append(float(v))
+        if (
+            self._scalar_calls >= self.config.scalar_batch_frames
+            or time.monotonic() - self._scalar_first_wall >= self.config.max_buffer_s
+        ):
+            self._flush_scalars()
+
+    def _flush_scalars(self) -> None:
+        buffered, self._scalars, self._scalar_calls = self._scalars, {}, 0
+        for path, (times, vals) in buffered.items():
+            self._rec.send_columns(
+                path,
+                indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(times))],
+                columns=rr.Scalars.columns(scalars=np.asarray(vals)),
+                strict=True,
+            )
 
     # -- generic helpers (so scenarios never call rerun directly) --
 

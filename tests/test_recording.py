@@ -474,7 +474,8 @@ from scenarios import recording as R
 model = mujoco.MjModel.from_xml_string({xml!r})
 data = mujoco.MjData(model)
 data.qvel[:3] = [0.3, -0.2, 0.5]
-config = R.RecorderConfig(pose_batch_frames=4, pose_max_buffer_s=3600.0)  # batch by count only
+config = R.RecorderConfig(pose_batch_frames=4, scalar_batch_frames=4,
+                          max_buffer_s=3600.0)  # batch by count only
 rec = R.Recorder("crash", save_path={path!r}, config=config)
 rec.log_model_static(model)
 for i in range(40):
@@ -502,11 +503,10 @@ def test_killed_run_keeps_what_it_recorded(tmp_path):
     s = R.summarize_rrd(path)
     assert "Pinhole" in s[R.CAMERA_PINHOLE] and "DepthImage" in s[R.CAMERA_DEPTH]
     assert "Points3D" in s[R.CAMERA_POINTS] and "Boxes3D" in s[f"{R.body_path('arm/link1')}/box"]
-    frames = R.rrd_times(path, R.plot_path("frame"))
-    np.testing.assert_allclose(frames, np.arange(40) * 0.01, atol=1e-9)
-    poses = R.rrd_times(path, R.body_path("arm/link1"))
-    # Poses go out in batches of 4: frames 30..37 were sent, 38 and 39 were still buffered.
-    np.testing.assert_allclose(poses, np.arange(38) * 0.01, atol=1e-9)
+    # Poses and scalars go out in batches of 4: frames 30..37 were sent, 38 and 39 were still
+    # buffered.
+    for entity in (R.plot_path("frame"), R.body_path("arm/link1")):
+        np.testing.assert_allclose(R.rrd_times(path, entity), np.arange(38) * 0.01, atol=1e-9)
 
 
 def _free_port() -> int:
