@@ -547,7 +547,7 @@ def _record_world(rec, stream, run: PlannerRun, frame) -> None:
             e > tol for e, tol in zip(pose_error(T, shown.T_bone), (_BONE_TOL_M, 0.01),
                                       strict=True))
         if moved:
-            rec.log_transform(R.BONE_REGISTERED, T, sim_time_s=t)
+            rec.log_transform(R.BONE_REGISTERED, T, sim_time_s=t, buffered=True)
             shown.T_bone = T
     obs = run.last_obs
     if obs is not None and obs.present and obs.position_m is not None:

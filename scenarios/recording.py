@@ -199,6 +199,13 @@ def _check_transform(name: str, T: object) -> np.ndarray:
     return T
 
 
+def _check_time(sim_time_s: object) -> float:
+    t = float(sim_time_s)
+    if not math.isfinite(t) or t < 0.0:
+        raise ValueError(f"sim_time_s must be finite and >= 0, got {sim_time_s!r}")
+    return t
+
+
 def _check_points(name: str, points: object) -> np.ndarray:
     p = np.asarray(points, dtype=np.float32)
     if p.ndim != 2 or p.shape[1] != 3:
@@ -385,14 +392,14 @@ class RecorderConfig:
     """Body poses are buffered and sent with `send_columns` every this many frames. Measured
     (docs/recording.md): 40 bodies cost 3.2 ms/frame logged one by one, 0.38 ms/frame in
     batches of 20."""
-    scalar_batch_frames: int = 20
-    """Plot scalars are buffered and sent with `send_columns` every this many `log_scalars`
-    calls. Measured (docs/recording.md): the lab's 8 plots cost 0.9 ms/frame logged one by
-    one."""
+    column_batch_frames: int = 20
+    """Plot scalars and buffered transforms (`log_transform(..., buffered=True)`) are kept and
+    sent with `send_columns` once they span this many distinct times. Measured
+    (docs/recording.md): 5 scalars cost 0.57 ms per call sent at once, 0.053 ms batched."""
     max_buffer_s: float = 0.5
-    """...or once the oldest buffered frame (poses or scalars) is this old [s, wall clock],
-    whichever comes first, so a run that is killed loses at most this much (checked on each
-    `log_body_poses` and `log_scalars`)."""
+    """...or once the oldest buffered frame (poses, scalars, transforms) is this old [s, wall
+    clock], whichever comes first, so a run that is killed loses at most this much (checked on
+    each `log_body_poses`, `log_scalars` and buffered `log_transform`)."""
     close_timeout_s: float = 10.0
     """How long `close()` waits for the sinks to take the last data [s]."""
 
@@ -427,7 +434,7 @@ class Recorder:
             raise ValueError(f"give spawn=True or connect={connect!r}, not both")
         if save_path is None and not spawn and connect is None:
             raise ValueError("Recorder needs a sink: give save_path, spawn=True or connect=<url>")
-        for field_name in ("pose_batch_frames", "scalar_batch_frames"):
+        for field_name in ("pose_batch_frames", "column_batch_frames"):
             if getattr(config, field_name) < 1:
                 raise ValueError(f"{field_name} must be >= 1, got {getattr(config, field_name)}")
         sinks: list[object] = []
@@ -458,9 +465,11 @@ class Recorder:
         self._pose_pos: list[np.ndarray] = []
         self._pose_quat: list[np.ndarray] = []
         self._pose_first_wall = 0.0
-        self._scalars: dict[str, tuple[list[float], list[float]]] = {}  # path -> (times, values)
-        self._scalar_calls = 0
-        self._scalar_first_wall = 0.0
+        # Buffered rows per entity: path -> (kind, times, values); kind "scalar" or "transform".
+        self._columns: dict[str, tuple[str, list[float], list]] = {}
+        self._column_frames = 0  # distinct times buffered
+        self._column_last_t: float | None = None
+        self._column_first_wall = 0.0
         self._log(WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
     # -- lifecycle --
@@ -485,7 +494,7 @@ class Recorder:
         far."""
         self._check_open()
         self._flush_poses()
-        self._flush_scalars()
+        self._flush_columns()
         self._rec.flush(timeout_sec=self.config.close_timeout_s)
 
     def close(self) -> None:
@@ -499,7 +508,7 @@ class Recorder:
         self._closed = True
         try:
             self._flush_poses()
-            self._flush_scalars()
+            self._flush_columns()
             self._rec.flush(timeout_sec=self.config.close_timeout_s)
         except RuntimeError as e:  # rerun raises RuntimeError when a gRPC sink cannot connect
             warnings.warn(f"rerun flush failed while closing: {e}", RuntimeWarning, stacklevel=2)
@@ -521,10 +530,7 @@ class Recorder:
         self._rec.log(path, *archetypes, static=static, strict=True)
 
     def _set_time(self, sim_time_s: float) -> None:
-        t = float(sim_time_s)
-        if not math.isfinite(t) or t < 0.0:
-            raise ValueError(f"sim_time_s must be finite and >= 0, got {sim_time_s!r}")
-        self._rec.set_time(TIMELINE, duration=t)
+        self._rec.set_time(TIMELINE, duration=_check_time(sim_time_s))
 
     def _time_or_static(self, sim_time_s: float | None, static: bool) -> None:
         self._check_open()
@@ -635,9 +641,7 @@ class Recorder:
         `config.max_buffer_s` of wall time, and by `flush()` / `close()`.
         """
         self._check_open()
-        t = float(sim_time_s)
-        if not math.isfinite(t) or t < 0.0:
-            raise ValueError(f"sim_time_s must be finite and >= 0, got {sim_time_s!r}")
+        t = _check_time(sim_time_s)
         if data.xpos.shape[0] != model.nbody:
             raise ValueError(
                 f"data has {data.xpos.shape[0]} bodies but model has {model.nbody}; "
@@ -762,38 +766,51 @@ class Recorder:
     def log_scalars(self, sim_time_s: float, **values: float) -> None:
         """Log each keyword as the scalar `plots/<name>` (NaN allowed: a gap in the plot).
 
-        Buffered like the body poses: sent with rerun's columnar API every
-        `config.scalar_batch_frames` calls or `config.max_buffer_s` of wall time, and by
-        `flush()` / `close()`.
+        Buffered (see `RecorderConfig.column_batch_frames`): sent with rerun's columnar API, and
+        by `flush()` / `close()`.
         """
         self._check_open()
-        t = float(sim_time_s)
-        if not math.isfinite(t) or t < 0.0:
-            raise ValueError(f"sim_time_s must be finite and >= 0, got {sim_time_s!r}")
+        t = _check_time(sim_time_s)
         for name, v in values.items():
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
                 raise TypeError(f"scalar {name!r} must be a real number, got {v!r}")
-        paths = [plot_path(name) for name in values]  # raises on a bad name before buffering
-        if not self._scalar_calls:
-            self._scalar_first_wall = time.monotonic()
-        self._scalar_calls += 1
-        for path, v in zip(paths, values.values(), strict=True):
-            times, vals = self._scalars.setdefault(path, ([], []))
-            times.append(t)
-            vals.append(float(v))
-        if (
-            self._scalar_calls >= self.config.scalar_batch_frames
-            or time.monotonic() - self._scalar_first_wall >= self.config.max_buffer_s
-        ):
-            self._flush_scalars()
+        rows = [(plot_path(name), float(v)) for name, v in values.items()]  # bad names raise
+        self._buffer("scalar", t, rows)
 
-    def _flush_scalars(self) -> None:
-        buffered, self._scalars, self._scalar_calls = self._scalars, {}, 0
-        for path, (times, vals) in buffered.items():
+    def _buffer(self, kind: str, t: float, rows: list[tuple[str, object]]) -> None:
+        """Keep ``rows`` ((path, value) at time ``t``) for the next `_flush_columns`."""
+        for path, _ in rows:
+            held = self._columns.get(path)
+            if held is not None and held[0] != kind:
+                raise ValueError(f"{path!r} already holds buffered {held[0]} rows, not {kind}")
+        if not self._column_frames:
+            self._column_first_wall = time.monotonic()
+        if t != self._column_last_t:
+            self._column_frames += 1
+            self._column_last_t = t
+        for path, value in rows:
+            _, times, vals = self._columns.setdefault(path, (kind, [], []))
+            times.append(t)
+            vals.append(value)
+        if (
+            self._column_frames >= self.config.column_batch_frames
+            or time.monotonic() - self._column_first_wall >= self.config.max_buffer_s
+        ):
+            self._flush_columns()
+
+    def _flush_columns(self) -> None:
+        held, self._columns = self._columns, {}
+        self._column_frames, self._column_last_t = 0, None
+        for path, (kind, times, vals) in held.items():
+            if kind == "scalar":
+                columns = rr.Scalars.columns(scalars=np.asarray(vals))
+            else:
+                translation, quaternion = (np.stack(c) for c in zip(*vals, strict=True))
+                columns = rr.Transform3D.columns(translation=translation, quaternion=quaternion)
             self._rec.send_columns(
                 path,
                 indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(times))],
-                columns=rr.Scalars.columns(scalars=np.asarray(vals)),
+                columns=columns,
                 strict=True,
             )
 
@@ -892,9 +909,24 @@ class Recorder:
         T_parent_child: np.ndarray,
         static: bool = False,
         sim_time_s: float | None = None,
+        buffered: bool = False,
     ) -> None:
-        """Transform3D at `path`: maps `path`'s frame into its parent entity's frame."""
+        """Transform3D at `path`: maps `path`'s frame into its parent entity's frame.
+
+        `buffered`: keep it with the plot scalars and send them together
+        (`RecorderConfig.column_batch_frames`), for an entity logged every frame; such an
+        entity must then always be logged buffered.
+        """
         T = _check_transform("T_parent_child", T_parent_child)
+        if buffered:
+            if static or sim_time_s is None:
+                raise ValueError("a buffered transform needs sim_time_s and cannot be static")
+            self._check_open()
+            quat = np.empty(4)
+            mujoco.mju_mat2Quat(quat, np.ascontiguousarray(T[:3, :3]).reshape(-1))
+            self._buffer("transform", _check_time(sim_time_s),
+                         [(_check_path(path), (T[:3, 3].copy(), quat_wxyz_to_xyzw(quat)))])
+            return
         self._time_or_static(sim_time_s, static)
         self._log(
             _check_path(path), rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=static

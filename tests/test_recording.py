@@ -452,6 +452,41 @@ def test_logging_arguments_are_checked(tmp_path, model):
     rec.close()  # a second close is harmless
 
 
+def test_buffered_transforms_read_back_in_every_batch(tmp_path):
+    from perception.transforms import R_to_quat_wxyz, make_T, rotvec_to_R
+
+    path = tmp_path / "buffered.rrd"
+    poses = [make_T(rotvec_to_R([0.02 * i, -0.01 * i, 0.3]), [0.01 * i, 0.0, 0.5])
+             for i in range(45)]  # three batches of the default 20: 20, 20 and 5 at close()
+    with R.Recorder("b", save_path=path) as rec:
+        for i, T in enumerate(poses):
+            rec.log_transform(R.BONE_REGISTERED, T, sim_time_s=0.01 * i, buffered=True)
+            rec.log_scalars(0.01 * i, x=float(i))  # the same buffer, the same frames
+    trans = _rows(path, R.BONE_REGISTERED, "Transform3D:translation")
+    quats = _rows(path, R.BONE_REGISTERED, "Transform3D:quaternion")
+    assert [t for t, _ in trans] == pytest.approx([0.01 * i for i in range(45)], abs=1e-9)
+    for T, (_, p), (_, q) in zip(poses, trans, quats, strict=True):
+        np.testing.assert_allclose(p[0], T[:3, 3], atol=1e-9)
+        w, x, y, z = R_to_quat_wxyz(T[:3, :3])
+        np.testing.assert_allclose(np.abs(np.dot(q[0], [x, y, z, w])), 1.0, atol=1e-9)
+    np.testing.assert_allclose(R.rrd_times(path, R.plot_path("x")), np.arange(45) * 0.01,
+                               atol=1e-9)
+
+
+def test_buffered_transform_errors(tmp_path):
+    with R.Recorder("b", save_path=tmp_path / "e.rrd") as rec:
+        with pytest.raises(ValueError, match=r"^a buffered transform needs sim_time_s and "
+                                             r"cannot be static$"):
+            rec.log_transform(R.BONE_REGISTERED, np.eye(4), static=True, buffered=True)
+        with pytest.raises(ValueError, match=r"^sim_time_s must be finite and >= 0, got -1.0$"):
+            rec.log_transform(R.BONE_REGISTERED, np.eye(4), sim_time_s=-1.0, buffered=True)
+        rec.log_transform(R.BONE_REGISTERED, np.eye(4), sim_time_s=0.0, buffered=True)
+        with pytest.raises(ValueError, match=r"^'plots/bone' already holds buffered scalar "
+                                             r"rows, not transform$"):
+            rec.log_scalars(0.0, bone=1.0)
+            rec.log_transform(R.plot_path("bone"), np.eye(4), sim_time_s=0.0, buffered=True)
+
+
 # --- several recorders, crash safety, tee ---------------------------------------------------------
 
 
@@ -474,7 +509,7 @@ from scenarios import recording as R
 model = mujoco.MjModel.from_xml_string({xml!r})
 data = mujoco.MjData(model)
 data.qvel[:3] = [0.3, -0.2, 0.5]
-config = R.RecorderConfig(pose_batch_frames=4, scalar_batch_frames=4,
+config = R.RecorderConfig(pose_batch_frames=4, column_batch_frames=4,
                           max_buffer_s=3600.0)  # batch by count only
 rec = R.Recorder("crash", save_path={path!r}, config=config)
 rec.log_model_static(model)
