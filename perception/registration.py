@@ -57,7 +57,7 @@ from perception.scene_prep import (
     prepare_scene,
     project_points,
 )
-from perception.transforms import inv_T
+from perception.transforms import inv_T, skew
 
 __all__ = [
     "COARSE_METHODS",
@@ -394,16 +394,23 @@ def tre_sigma(points_bone: np.ndarray, normals_bone: np.ndarray, sigma_m: float,
         cov = sigma_m**2 * np.linalg.inv(H)
     except np.linalg.LinAlgError:
         return math.inf
-    v = model.vertices_m[:: max(1, len(model.vertices_m) // 200)] - c
     # δv = δt − [v]× δθ: A_v = [−[v]×, I]; E|δv|² = tr(A_v cov A_vᵀ)
+    #   = tr(Ctt) + tr(Crr ([v]×ᵀ[v]×)) − 2 tr([v]× Crt),  [v]×ᵀ[v]× = |v|² I − v vᵀ,
+    # so its mean over the vertices needs only their mean v̄ and second moment S = mean(v vᵀ).
+    v_mean, S = _tre_vertex_moments(model)
     Ctt, Crr, Crt = cov[3:, 3:], cov[:3, :3], cov[:3, 3:]
-    vx = np.zeros((len(v), 3, 3))
-    vx[:, 0, 1], vx[:, 0, 2], vx[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    vx[:, 1, 0], vx[:, 2, 0], vx[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
-    rot = np.einsum("nij,jk,nik->n", vx, Crr, vx)
-    cross = np.einsum("nij,jk->nik", vx, Crt)
-    total = np.trace(Ctt) + rot - 2.0 * np.trace(cross, axis1=1, axis2=2)
-    return float(np.sqrt(max(np.mean(total), 0.0)))
+    rot = np.trace(Crr) * np.trace(S) - np.sum(Crr * S)  # tr(Crr (tr(S) I − S)), S symmetric
+    cross = np.trace(skew(v_mean) @ Crt)
+    return float(np.sqrt(max(np.trace(Ctt) + rot - 2.0 * cross, 0.0)))
+
+
+def _tre_vertex_moments(model: BoneModel) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, mean of v vᵀ) of ~200 evenly strided model vertices about the centre, the
+    points :func:`tre_sigma` averages over; kept in the model's cache."""
+    if "tre_moments" not in model.cache:
+        v = model.vertices_m[:: max(1, len(model.vertices_m) // 200)] - model.centre_m
+        model.cache["tre_moments"] = (v.mean(axis=0), v.T @ v / len(v))
+    return model.cache["tre_moments"]
 
 
 def verify(T_cam_bone: np.ndarray, scene, model: BoneModel, depth_m: np.ndarray,
@@ -411,19 +418,18 @@ def verify(T_cam_bone: np.ndarray, scene, model: BoneModel, depth_m: np.ndarray,
            inlier_distance_m: float | None = None) -> Verification:
     """Test a pose against the scene cloud (Open3D cloud in C), the depth image and the table
     plane (``n·p + d = 0`` in C, normal up; None: no table test)."""
+    pts = np.asarray(scene.points if hasattr(scene, "points") else scene)
+    z_median = -float(np.median(pts[:, 2])) if len(pts) else math.nan  # scene range [m]
     if inlier_distance_m is None:
-        z_median = -float(np.median(np.asarray(scene.points)[:, 2]))
         inlier_distance_m = cfg.inlier_distance_at(z_median)
-    d, idx, pb = scene_distances(T_cam_bone, scene, model, return_index=True)
+    d, idx, pb = scene_distances(T_cam_bone, pts, model, return_index=True)
     inl = d < inlier_distance_m
     n_corr = int(inl.sum())
     near = int((d < cfg.local_distance_factor * inlier_distance_m).sum())
     fitness = n_corr / max(1, len(d))
     local = n_corr / max(1, near)
     rmse = float(np.sqrt(np.mean(d[inl] ** 2))) if n_corr else 0.0
-    sigma_tre = tre_sigma(pb[inl], model.normals[idx[inl]],
-                          float(_depth_sigma_m(-np.median(np.asarray(
-                              scene.points if hasattr(scene, "points") else scene)[:, 2]))),
+    sigma_tre = tre_sigma(pb[inl], model.normals[idx[inl]], float(_depth_sigma_m(z_median)),
                           model) if n_corr else math.inf
     violation, support = depth_agreement(T_cam_bone, model, depth_m, k, cfg)
     sunk = below_table(T_cam_bone, model, plane_cam, cfg)

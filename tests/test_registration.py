@@ -263,6 +263,27 @@ def test_tre_sigma_grows_when_less_is_seen(femur):
     assert tre_sigma(p[:3], n[:3], 0.002, femur) == math.inf
 
 
+def test_tre_sigma_is_the_mean_over_the_vertices_of_the_propagated_covariance(femur):
+    """The closed form (mean and second moment of the vertices) against the definition: per
+    vertex v, E|δv|² = tr(A cov Aᵀ) with δv = A [δθ; δt], A = [−[v]×, I], then the RMS."""
+    rng = np.random.default_rng(3)
+    p, n = femur.points_m, femur.normals
+    front = p[:, 0] > np.median(p[:, 0])
+    pts = p[front][rng.choice(int(front.sum()), 300, replace=False)]
+    nrm = n[front][rng.choice(int(front.sum()), 300, replace=False)]  # any normals will do
+    c = femur.centre_m
+    J = np.hstack([np.cross(pts - c, nrm), nrm])
+    cov = 0.002**2 * np.linalg.inv(J.T @ J)
+    v = femur.vertices_m[:: max(1, len(femur.vertices_m) // 200)] - c
+    per_vertex = []
+    for vi in v:
+        A = np.hstack([-np.array([[0, -vi[2], vi[1]], [vi[2], 0, -vi[0]], [-vi[1], vi[0], 0]]),
+                       np.eye(3)])
+        per_vertex.append(np.trace(A @ cov @ A.T))
+    assert tre_sigma(pts, nrm, 0.002, femur) == pytest.approx(math.sqrt(np.mean(per_vertex)),
+                                                              rel=1e-9)
+
+
 # --------------------------------------------------------------------------------------------
 # User meshes: millimetres, mirrored, origin far away; the real knee bones
 
