@@ -131,9 +131,12 @@ def figure5_claims(labs: list[dict],
             continue
         text = f"{_SHORT[metric]}: " + ", ".join(f"{v:g} m/s {ratios[v]:.2f}x" for v in speeds)
         if all(v in ratios for v in (0.3, 0.4)):
-            text += (f" (at 0.3-0.4 m/s {_gain(ratios, (0.3, 0.4))} farther than static's, "
-                     f"{ratios[0.4] / ratios[speeds[0]]:.2f} of the advantage at "
-                     f"{speeds[0]:g} m/s left at 0.4)")
+            text += f" (at 0.3-0.4 m/s {_gain(ratios, (0.3, 0.4))} farther than static's"
+            left = _advantage_left(ratios[0.4], ratios[speeds[0]])
+            if left is not None and speeds[0] != 0.4:
+                text += (f"; the gain over static at 0.4 m/s is {left:.2f} of that at "
+                         f"{speeds[0]:g} m/s")
+            text += ")"
         parts.append(text)
         falls.append(_decreasing([ratios[v] for v in speeds]))
     out.append(Claim(
@@ -166,6 +169,15 @@ def figure5_claims(labs: list[dict],
         f"{contacts} contact ticks, {limits} joint-limit violation ticks over {len(runs)} runs",
         _verdict(contacts == 0 and limits == 0 if runs else None)))
     return out
+
+
+def _advantage_left(ratio: float, ratio_slowest: float) -> float | None:
+    """(ratio - 1) / (ratio_slowest - 1): how much of the slowest speed's gain over static is
+    left; None when that gain is not a positive finite number."""
+    gain0 = ratio_slowest - 1.0
+    if not (math.isfinite(gain0) and gain0 > 0 and math.isfinite(ratio)):
+        return None
+    return (ratio - 1.0) / gain0
 
 
 def _gain(ratios: dict[float, float], speeds: tuple[float, ...]) -> str:

@@ -61,8 +61,8 @@ def plot_figure5_grid(series_by_speed: dict, path: Path, half_angle_deg: float =
         for name, s in series_by_speed[v].items():
             style = dict(color="black", linestyle="--") if name == "static" else {}
             t = np.asarray(s.t_s)
-            top.plot(t, 1e3 * np.asarray(s.los_m), label=f"{name}, nearest point", **style)
-            bottom.plot(t, np.asarray(s.angle_deg), label=f"{name}, nearest point", **style)
+            top.plot(t, 1e3 * np.asarray(s.los_m), label=name, **style)
+            bottom.plot(t, np.asarray(s.angle_deg), label=name, **style)
         bottom.axhline(half_angle_deg, color="black", linestyle=":", linewidth=1)
         top.set_title(f"({letter}) {v:g} m/s")
         bottom.set_xlabel("time [s]")

@@ -145,6 +145,10 @@ def load_series(path: Path) -> dict[str, Series]:
         for key in z.files:
             planner, name = key.split("/")
             setattr(out.setdefault(planner, Series()), name, z[key].tolist())
+    old = [p for p, s in out.items() if not s.tip_m and s.t_s]
+    if old:  # before the nearest point became los_m, los_m held the tool tip
+        raise ValueError(f"{path} was written by an older regassist (its los_m is the tool "
+                         f"tip, and it has no tip_m for {', '.join(old)}); run it again")
     return out
 
 

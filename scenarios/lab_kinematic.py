@@ -22,9 +22,9 @@ mode of the paper simulation does for Figure 3:
 It is ideal in what the planner knows and in how the camera moves, not an upper bound of the
 lab: the outcome depends on when the planner first reacts, in both directions (at 0.15 m/s a
 zero-offset crossing is nearly head-on and eq. 2's rotation axis is set by a small residual;
-there 0 ms of delay gave 1.40x and 25 ms 1.72x). :func:`paper_ratio_range` therefore reports a
-range over delays. The lab's tool also tilts a few degrees during its crossing; here it hangs
-straight down.
+there the tip's ratio was 1.40x with 0 ms of delay and 1.72x with 25 ms).
+:func:`paper_ratio_ranges` therefore reports ranges over delays. The lab's tool also tilts a
+few degrees during its crossing; here it hangs straight down.
 """
 
 from __future__ import annotations
@@ -234,8 +234,12 @@ def paper_ratio_ranges(speed_mps: float, delays_s: tuple[float, ...] = REACTION_
                                             **overrides), planner) for d in delays_s]
     out = {}
     for metric in METRICS:
-        ratios = [getattr(c, metric) / getattr(base, metric) for c in runs]
-        out[metric] = (min(ratios), max(ratios))
+        base_mean = getattr(base, metric)
+        ratios = [_ratio(getattr(c, metric), base_mean) for c in runs]
+        if None in ratios:  # static's mean is 0: the tool stayed on its line of sight
+            out[metric] = (math.inf, math.inf)
+        else:
+            out[metric] = (min(ratios), max(ratios))
     return out
 
 

@@ -467,6 +467,7 @@ class Recorder:
         self._pose_first_wall = 0.0
         # Buffered rows per entity: path -> (kind, times, values); kind "scalar" or "transform".
         self._columns: dict[str, tuple[str, list[float], list]] = {}
+        self._column_kinds: dict[str, str] = {}  # every path ever buffered, and its kind
         self._column_frames = 0  # distinct times buffered
         self._column_last_t: float | None = None
         self._column_first_wall = 0.0
@@ -507,8 +508,10 @@ class Recorder:
             return
         self._closed = True
         try:
-            self._flush_poses()
-            self._flush_columns()
+            try:
+                self._flush_poses()
+            finally:  # one buffer's failure must not lose the other's
+                self._flush_columns()
             self._rec.flush(timeout_sec=self.config.close_timeout_s)
         except RuntimeError as e:  # rerun raises RuntimeError when a gRPC sink cannot connect
             warnings.warn(f"rerun flush failed while closing: {e}", RuntimeWarning, stacklevel=2)
@@ -780,9 +783,9 @@ class Recorder:
     def _buffer(self, kind: str, t: float, rows: list[tuple[str, object]]) -> None:
         """Keep ``rows`` ((path, value) at time ``t``) for the next `_flush_columns`."""
         for path, _ in rows:
-            held = self._columns.get(path)
-            if held is not None and held[0] != kind:
-                raise ValueError(f"{path!r} already holds buffered {held[0]} rows, not {kind}")
+            held = self._column_kinds.setdefault(path, kind)
+            if held != kind:
+                raise ValueError(f"{path!r} already holds buffered {held} rows, not {kind}")
         if not self._column_frames:
             self._column_first_wall = time.monotonic()
         if t != self._column_last_t:
@@ -799,14 +802,15 @@ class Recorder:
             self._flush_columns()
 
     def _flush_columns(self) -> None:
-        held, self._columns = self._columns, {}
         self._column_frames, self._column_last_t = 0, None
-        for path, (kind, times, vals) in held.items():
+        while self._columns:  # entity by entity: a failing send keeps the others buffered
+            path = next(iter(self._columns))
+            kind, times, vals = self._columns.pop(path)
             if kind == "scalar":
                 columns = rr.Scalars.columns(scalars=np.asarray(vals))
-            else:
-                translation, quaternion = (np.stack(c) for c in zip(*vals, strict=True))
-                columns = rr.Transform3D.columns(translation=translation, quaternion=quaternion)
+            else:  # the components an unbuffered log_transform writes, so both agree
+                translation, mat3x3 = (np.stack(c) for c in zip(*vals, strict=True))
+                columns = rr.Transform3D.columns(translation=translation, mat3x3=mat3x3)
             self._rec.send_columns(
                 path,
                 indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(times))],
@@ -914,18 +918,16 @@ class Recorder:
         """Transform3D at `path`: maps `path`'s frame into its parent entity's frame.
 
         `buffered`: keep it with the plot scalars and send them together
-        (`RecorderConfig.column_batch_frames`), for an entity logged every frame; such an
-        entity must then always be logged buffered.
+        (`RecorderConfig.column_batch_frames`), for an entity logged every frame. Both ways
+        write the same components (translation, mat3x3), so the entity reads the same.
         """
         T = _check_transform("T_parent_child", T_parent_child)
         if buffered:
             if static or sim_time_s is None:
                 raise ValueError("a buffered transform needs sim_time_s and cannot be static")
             self._check_open()
-            quat = np.empty(4)
-            mujoco.mju_mat2Quat(quat, np.ascontiguousarray(T[:3, :3]).reshape(-1))
             self._buffer("transform", _check_time(sim_time_s),
-                         [(_check_path(path), (T[:3, 3].copy(), quat_wxyz_to_xyzw(quat)))])
+                         [(_check_path(path), (T[:3, 3].copy(), T[:3, :3].copy()))])
             return
         self._time_or_static(sim_time_s, static)
         self._log(

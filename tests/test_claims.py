@@ -69,9 +69,11 @@ def test_figure5_claims_judge_each_target():
     assert verdicts == [claims.HOLDS, claims.HOLDS, claims.HOLDS, claims.FAILS, claims.HOLDS,
                         claims.HOLDS, claims.HOLDS, claims.HOLDS]
     trend = out[4].measured
+    # the gain over static: (1.50 - 1) / (7.50 - 1) = 0.08 of 0.1 m/s's is left at 0.4 m/s
     assert trend.startswith("nearest point: 0.1 m/s 7.50x, 0.2 m/s 3.75x, 0.3 m/s 2.50x, "
                             "0.4 m/s 1.50x (at 0.3-0.4 m/s 150 % and 50 % farther than "
-                            "static's, 0.20 of the advantage at 0.1 m/s left at 0.4); tip: ")
+                            "static's; the gain over static at 0.4 m/s is 0.08 of that at "
+                            "0.1 m/s); tip: ")
 
 
 @pytest.mark.parametrize(("change", "index"), [
@@ -120,6 +122,10 @@ def test_a_static_clearance_of_zero_is_an_unbounded_ratio():
     assert claims.lab_ratios(labs) == {0.1: float("inf")}
     near = [c for c in claims.figure5_claims(labs) if "nearest point" in c.claim][0]
     assert near.verdict == claims.HOLDS
+    # an unbounded slowest ratio gives no "gain left" figure, and no error
+    trend = claims.figure5_claims(labs + [_lab(0.3, 33.0, 40.0), _lab(0.4, 33.0, 37.0)])[4]
+    assert "nearest point: 0.1 m/s infx, 0.3 m/s 5.00x, 0.4 m/s 5.00x (at 0.3-0.4 m/s 400 % " \
+           "and 400 % farther than static's)" in trend.measured
 
 
 def test_a_run_without_the_metric_is_not_measured_rather_than_not_run():

@@ -97,3 +97,22 @@ def test_faults_trigger_loss_and_reacquisition(tmp_path):
     r = lab("--depth-dropout", "0.99")  # ~7 bone points a frame: no pose can be trusted
     assert r["frames_without_pose"] > 50  # most frames: too few points to trust a pose
     assert r["registration_error_mm_max"] is None or r["registration_error_mm_max"] < 5.0
+
+
+def test_series_round_trip_and_an_old_file_is_refused(tmp_path):
+    import numpy as np
+
+    from scenarios.lab import Series, load_series, save_series
+
+    s = Series(t_s=[0.0, 0.01], los_m=[0.0, 0.02], tip_m=[0.03, 0.05], angle_deg=[1.0, 2.0])
+    save_series({"static": s}, tmp_path / "new.npz")
+    back = load_series(tmp_path / "new.npz")["static"]
+    assert (back.t_s, back.los_m, back.tip_m, back.angle_deg) == (s.t_s, s.los_m, s.tip_m,
+                                                                  s.angle_deg)
+    old = tmp_path / "old.npz"  # as written before tip_m existed: los_m was the tool tip
+    np.savez_compressed(old, **{"paper/t_s": [0.0], "paper/los_m": [0.03],
+                                "paper/angle_deg": [1.0]})
+    with pytest.raises(ValueError) as err:
+        load_series(old)
+    assert str(err.value) == (f"{old} was written by an older regassist (its los_m is the tool "
+                              "tip, and it has no tip_m for paper); run it again")

@@ -452,8 +452,8 @@ def test_logging_arguments_are_checked(tmp_path, model):
     rec.close()  # a second close is harmless
 
 
-def test_buffered_transforms_read_back_in_every_batch(tmp_path):
-    from perception.transforms import R_to_quat_wxyz, make_T, rotvec_to_R
+def test_buffered_transforms_read_back_as_unbuffered_ones_in_every_batch(tmp_path):
+    from perception.transforms import make_T, rotvec_to_R
 
     path = tmp_path / "buffered.rrd"
     poses = [make_T(rotvec_to_R([0.02 * i, -0.01 * i, 0.3]), [0.01 * i, 0.0, 0.5])
@@ -461,14 +461,19 @@ def test_buffered_transforms_read_back_in_every_batch(tmp_path):
     with R.Recorder("b", save_path=path) as rec:
         for i, T in enumerate(poses):
             rec.log_transform(R.BONE_REGISTERED, T, sim_time_s=0.01 * i, buffered=True)
+            rec.log_transform("world/unbuffered", T, sim_time_s=0.01 * i)
             rec.log_scalars(0.01 * i, x=float(i))  # the same buffer, the same frames
-    trans = _rows(path, R.BONE_REGISTERED, "Transform3D:translation")
-    quats = _rows(path, R.BONE_REGISTERED, "Transform3D:quaternion")
-    assert [t for t, _ in trans] == pytest.approx([0.01 * i for i in range(45)], abs=1e-9)
-    for T, (_, p), (_, q) in zip(poses, trans, quats, strict=True):
-        np.testing.assert_allclose(p[0], T[:3, 3], atol=1e-9)
-        w, x, y, z = R_to_quat_wxyz(T[:3, :3])
-        np.testing.assert_allclose(np.abs(np.dot(q[0], [x, y, z, w])), 1.0, atol=1e-9)
+    for component in ("Transform3D:translation", "Transform3D:mat3x3"):
+        buffered = _rows(path, R.BONE_REGISTERED, component)
+        unbuffered = _rows(path, "world/unbuffered", component)
+        assert [t for t, _ in buffered] == pytest.approx([0.01 * i for i in range(45)],
+                                                         abs=1e-9)
+        for (tb, vb), (tu, vu) in zip(buffered, unbuffered, strict=True):
+            assert tb == pytest.approx(tu, abs=1e-12)
+            np.testing.assert_allclose(vb, vu, atol=1e-12)
+    for T, (_, p) in zip(poses, _rows(path, R.BONE_REGISTERED, "Transform3D:translation"),
+                         strict=True):
+        np.testing.assert_allclose(p[0], T[:3, 3], atol=1e-12)
     np.testing.assert_allclose(R.rrd_times(path, R.plot_path("x")), np.arange(45) * 0.01,
                                atol=1e-9)
 
@@ -481,10 +486,25 @@ def test_buffered_transform_errors(tmp_path):
         with pytest.raises(ValueError, match=r"^sim_time_s must be finite and >= 0, got -1.0$"):
             rec.log_transform(R.BONE_REGISTERED, np.eye(4), sim_time_s=-1.0, buffered=True)
         rec.log_transform(R.BONE_REGISTERED, np.eye(4), sim_time_s=0.0, buffered=True)
+        rec.log_scalars(0.0, bone=1.0)
+        rec.flush()  # the kinds are remembered past a flush
         with pytest.raises(ValueError, match=r"^'plots/bone' already holds buffered scalar "
                                              r"rows, not transform$"):
-            rec.log_scalars(0.0, bone=1.0)
-            rec.log_transform(R.plot_path("bone"), np.eye(4), sim_time_s=0.0, buffered=True)
+            rec.log_transform(R.plot_path("bone"), np.eye(4), sim_time_s=0.1, buffered=True)
+
+
+def test_a_failing_pose_flush_at_close_still_sends_the_scalars(tmp_path):
+    path = tmp_path / "fail.rrd"
+    rec = R.Recorder("f", save_path=path)
+    rec.log_scalars(0.0, x=1.0)
+
+    def broken() -> None:
+        raise RuntimeError("pose sink gone")
+
+    rec._flush_poses = broken
+    with pytest.warns(RuntimeWarning, match="rerun flush failed while closing: pose sink gone"):
+        rec.close()
+    np.testing.assert_allclose(R.rrd_times(path, R.plot_path("x")), [0.0])
 
 
 # --- several recorders, crash safety, tee ---------------------------------------------------------
