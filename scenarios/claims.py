@@ -78,11 +78,12 @@ def _lab_table(labs: Iterable[dict]) -> dict[float, dict[str, dict]]:
 
 # The two readings of "the obstacle's distance to the line of sight" a lab summary carries: the
 # issue's, DESIGN.md's and the paper's (the end-effector's nearest point), and one fixed point.
+# Summary key -> (short name, the reading in words).
 DISTANCE_METRICS = {
-    "los_distance_mean_m": "the end-effector's nearest point, 0 while the tool cuts the line",
-    "los_tip_distance_mean_m": "the tool tip's distance",
+    "los_distance_mean_m": ("nearest point",
+                            "the end-effector's nearest point, 0 while the tool cuts the line"),
+    "los_tip_distance_mean_m": ("tip", "the tool tip's distance"),
 }
-_SHORT = {"los_distance_mean_m": "nearest point", "los_tip_distance_mean_m": "tip"}
 
 
 def lab_ratios(labs: Iterable[dict], metric: str = "los_distance_mean_m") -> dict[float, float]:
@@ -109,7 +110,7 @@ def figure5_claims(labs: list[dict],
     table = _lab_table(labs)
     out = []
     for v in SLOW_SPEEDS_MPS:
-        for metric, reading in DISTANCE_METRICS.items():
+        for metric, (_, reading) in DISTANCE_METRICS.items():
             r = by_metric[metric].get(v)
             absent = "not run" if v not in table else "not measured"
             context = ""
@@ -126,10 +127,11 @@ def figure5_claims(labs: list[dict],
     for metric, ratios in by_metric.items():
         speeds = [v for v in ratios if v in PAPER_SPEEDS_MPS]
         if len(speeds) < 2:
-            parts.append(f"{_SHORT[metric]}: not measured at two speeds")
+            parts.append(f"{DISTANCE_METRICS[metric][0]}: not measured at two speeds")
             falls.append(None)
             continue
-        text = f"{_SHORT[metric]}: " + ", ".join(f"{v:g} m/s {ratios[v]:.2f}x" for v in speeds)
+        text = f"{DISTANCE_METRICS[metric][0]}: " + ", ".join(f"{v:g} m/s {ratios[v]:.2f}x"
+                                                         for v in speeds)
         if all(v in ratios for v in (0.3, 0.4)):
             text += f" (at 0.3-0.4 m/s {_gain(ratios, (0.3, 0.4))} farther than static's"
             left = _advantage_left(ratios[0.4], ratios[speeds[0]])

@@ -40,6 +40,7 @@ from controllers.escape import (
     obstacle_angular_velocity,
     rotate_about,
 )
+from scenarios.claims import DISTANCE_METRICS
 
 # The LWR4+ tool sphere (assets/lwr4/lwr4.xml: radius 0.04 m; the tip is its far point).
 TOOL_RADIUS_M = 0.04
@@ -197,8 +198,8 @@ def run_crossing(cfg: LabKinematicConfig, planner: str = "paper") -> KinematicCr
     return KinematicCrossing(planner, t, los, tip_los, in_crossing, reacting, cams)
 
 
-# The two readings of the obstacle's distance to the line of sight (as in a lab summary).
-METRICS = ("los_distance_mean_m", "los_tip_distance_mean_m")
+# The two readings of the obstacle's distance to the line of sight, as in a lab summary.
+METRICS = tuple(DISTANCE_METRICS)
 
 
 def _ratio(value: float, base: float) -> float | None:
@@ -241,12 +242,3 @@ def paper_ratio_ranges(speed_mps: float, delays_s: tuple[float, ...] = REACTION_
         else:
             out[metric] = (min(ratios), max(ratios))
     return out
-
-
-def paper_ratio_range(speed_mps: float, delays_s: tuple[float, ...] = REACTION_DELAYS_S,
-                      planner: str = "paper", metric: str = "los_distance_mean_m",
-                      **overrides) -> tuple[float, float]:
-    """(min, max) over ``delays_s`` of ``planner``'s mean ``metric`` over static's [-]."""
-    if metric not in METRICS:
-        raise ValueError(f"metric {metric!r} is not allowed; allowed: {', '.join(METRICS)}")
-    return paper_ratio_ranges(speed_mps, delays_s, planner, **overrides)[metric]

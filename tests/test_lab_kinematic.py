@@ -96,21 +96,17 @@ def test_the_advantage_shrinks_with_obstacle_speed(key):
     assert 1.0 < ratios[1] < ratios[0]
 
 
-def test_ratio_ranges_cover_each_delay_and_name_a_bad_metric():
-    from scenarios.lab_kinematic import paper_ratio_range, paper_ratio_ranges
+def test_ratio_ranges_cover_each_delay():
+    from scenarios.lab_kinematic import METRICS, paper_ratio_ranges
 
     delays = (0.0, 0.03)
     ranges = paper_ratio_ranges(0.2, delays)
+    assert tuple(ranges) == METRICS
     base = run_crossing(LabKinematicConfig(speed_mps=0.2), "static")
     for metric, (lo, hi) in ranges.items():
         each = [getattr(run_crossing(LabKinematicConfig(speed_mps=0.2, reaction_delay_s=d),
                                      "paper"), metric) / getattr(base, metric) for d in delays]
         assert (lo, hi) == (min(each), max(each))
-    assert paper_ratio_range(0.2, delays) == ranges["los_distance_mean_m"]
-    with pytest.raises(ValueError) as err:
-        paper_ratio_range(0.2, delays, metric="tip")
-    assert str(err.value) == ("metric 'tip' is not allowed; allowed: los_distance_mean_m, "
-                              "los_tip_distance_mean_m")
 
 
 @pytest.mark.parametrize(("field", "value", "message"), [
