@@ -9,6 +9,11 @@ from pathlib import Path
 import numpy as np
 
 
+def _style(planner: str) -> dict:
+    """The paper's convention: the static baseline dashed black, planners solid."""
+    return dict(color="black", linestyle="--") if planner == "static" else dict(linestyle="-")
+
+
 def plot_figure5(series: dict, obstacle_speed_mps: float, path: Path,
                  half_angle_deg: float = 15.0) -> Path:
     """``series``: planner -> object with t_s, los_m (the end-effector's nearest point),
@@ -20,7 +25,7 @@ def plot_figure5(series: dict, obstacle_speed_mps: float, path: Path,
 
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.0, 6.0), sharex=True)
     for name, s in series.items():
-        style = dict(color="black", linestyle="--") if name == "static" else dict(linestyle="-")
+        style = _style(name)
         t = np.asarray(s.t_s)
         line, = ax1.plot(t, 1e3 * np.asarray(s.los_m), label=f"{name}, nearest point", **style)
         if len(getattr(s, "tip_m", ())) == len(t):
@@ -59,7 +64,7 @@ def plot_figure5_grid(series_by_speed: dict, path: Path, half_angle_deg: float =
     for j, (v, letter) in enumerate(zip(speeds, "abcdefgh", strict=False)):
         top, bottom = axes[0][j], axes[1][j]
         for name, s in series_by_speed[v].items():
-            style = dict(color="black", linestyle="--") if name == "static" else {}
+            style = _style(name)
             t = np.asarray(s.t_s)
             top.plot(t, 1e3 * np.asarray(s.los_m), label=name, **style)
             bottom.plot(t, np.asarray(s.angle_deg), label=name, **style)

@@ -312,14 +312,17 @@ class PlannerRun:
             self._fk_cache = (key, self.arm.flange(q))
         return self._fk_cache[1]
 
-    def in_cone_truth(self) -> bool:
+    def in_cone_truth(self, target: np.ndarray | None = None,
+                      cam: np.ndarray | None = None) -> bool:
         """Is any LWR4+ geom inside the true cone now? Once per tick: the latency metric and
-        the recording's plot ask at the same instant."""
+        the recording's plot ask at the same instant. ``target``, ``cam``: the true bone centre
+        and camera position [m, world] when the caller has them already."""
         t = self.sim.time_s
         if self._in_cone_cache is None or self._in_cone_cache[0] != t:
             tr = self.truth
-            self._in_cone_cache = (t, tr.obstacle_in_cone(tr.target_world_m,
-                                                          tr.T_world_cam[:3, 3]))
+            if target is None or cam is None:
+                target, cam = tr.target_world_m, tr.T_world_cam[:3, 3]
+            self._in_cone_cache = (t, tr.obstacle_in_cone(target, cam))
         return self._in_cone_cache[1]
 
     def _flange(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -397,7 +400,7 @@ class PlannerRun:
         s.angle_deg.append(_angle_deg(cam - target, tip - target))
         inside = np.linalg.norm(tip - self.crossing_centre) <= self.crossing_radius
         s.in_crossing.append(bool(inside))
-        if self.enter_time_s is None and self.in_cone_truth():
+        if self.enter_time_s is None and self.in_cone_truth(target, cam):
             self.enter_time_s = self.sim.time_s
         if not frame_tick:
             s.reg_err_mm.append(s.reg_err_mm[-1] if s.reg_err_mm else float("nan"))

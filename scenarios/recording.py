@@ -491,8 +491,8 @@ class Recorder:
         self.close()
 
     def flush(self) -> None:
-        """Send buffered poses and scalars, and wait until the sinks have everything logged so
-        far."""
+        """Send the buffered poses, scalars and transforms, and wait until the sinks have
+        everything logged so far."""
         self._check_open()
         self._flush_poses()
         self._flush_columns()
@@ -659,10 +659,8 @@ class Recorder:
         self._pose_t.append(t)
         self._pose_pos.append(np.array(data.xpos[1:], dtype=np.float32))
         self._pose_quat.append(quat_wxyz_to_xyzw(data.xquat[1:]).astype(np.float32))
-        if (
-            len(self._pose_t) >= self.config.pose_batch_frames
-            or time.monotonic() - self._pose_first_wall >= self.config.max_buffer_s
-        ):
+        if self._batch_due(len(self._pose_t), self.config.pose_batch_frames,
+                           self._pose_first_wall):
             self._flush_poses()
 
     def _flush_poses(self) -> None:
@@ -795,11 +793,15 @@ class Recorder:
             _, times, vals = self._columns.setdefault(path, (kind, [], []))
             times.append(t)
             vals.append(value)
-        if (
-            self._column_frames >= self.config.column_batch_frames
-            or time.monotonic() - self._column_first_wall >= self.config.max_buffer_s
-        ):
+        if self._batch_due(self._column_frames, self.config.column_batch_frames,
+                           self._column_first_wall):
             self._flush_columns()
+
+    def _batch_due(self, frames: int, batch_frames: int, first_wall_s: float) -> bool:
+        """Send a buffer once it holds ``batch_frames`` frames or its oldest is
+        ``config.max_buffer_s`` old (wall clock, ``time.monotonic``)."""
+        return (frames >= batch_frames
+                or time.monotonic() - first_wall_s >= self.config.max_buffer_s)
 
     def _flush_columns(self) -> None:
         self._column_frames, self._column_last_t = 0, None
