@@ -2,7 +2,7 @@
 
 The lab's geometry and planners without the arm, perception or rendering: the exact nearest point
 of the LWR4+ tool and its angular velocity, ``--reaction-delay-s`` late, and a camera turning at
-exactly ``--camera-speed-dps``. A run (static and paper) takes 0.25-0.4 s (measured), so
+exactly ``--camera-speed-dps``. A run (static and paper) takes 0.1-0.4 s (measured), so
 ``regassist sweep lab-ideal`` maps what a planner could reach over speeds, heights, camera
 speeds and delays before the lab runs it for real.
 """
