@@ -12,6 +12,7 @@ import os
 import sys
 
 import sim  # noqa: F401  (chooses the OpenGL backend before mujoco is imported)
+from scenarios import heap
 from sim.gl import RenderBackendError
 
 # The scenario modules, and scenarios.common with them, are imported by build_parser(), not
@@ -66,7 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The program: ``argv`` None reads the command line and tunes this process's garbage
+    collector (see :mod:`scenarios.heap`); a list (from Python, as the tests call it) does not."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    program = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     passthrough: list[str] = []
     if argv[:1] == ["sweep"]:
@@ -78,17 +82,19 @@ def main(argv: list[str] | None = None) -> int:
         # The workers' imports (~2 s) then overlap this process's own instead of following them.
         sweep.start_workers_early(argv[1:])
         try:
-            return _main(argv, passthrough)
+            return _main(argv, passthrough, program)
         finally:
             sweep.discard_early_workers()  # no-op once the sweep has taken them
-    return _main(argv, passthrough)
+    return _main(argv, passthrough, program)
 
 
-def _main(argv: list[str], passthrough: list[str]) -> int:
+def _main(argv: list[str], passthrough: list[str], program: bool = False) -> int:
     from scenarios import common
     from sim.simulation import SimulationError
 
     parser = build_parser()
+    if program:
+        heap.freeze_imports()  # every scenario module is imported now
     args = parser.parse_args(argv)
     args.rest = passthrough
     prog = f"regassist {args.scenario}"

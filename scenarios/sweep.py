@@ -470,11 +470,13 @@ def _warm_up() -> None:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     with contextlib.suppress(Exception):
         import sim  # noqa: F401  (GL backend first)
+        from scenarios import heap
         from scenarios.cli import build_parser
         from sim._open3d import o3d
 
         build_parser()  # imports every scenario module
         o3d()
+        heap.freeze_imports()
 
 
 def _start_workers(n: int) -> ProcessPoolExecutor:
@@ -575,23 +577,30 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
             return None
         return _failed(WORKER_DIED)
 
+    def hand_out() -> bool:
+        """Give every free worker and this process's lane its next run; True if the pool
+        turned out broken."""
+        nonlocal lane_busy
+        broken = False
+        while order and len(futures) < n_workers:
+            r = order.pop()
+            try:
+                futures[pools[-1].submit(run_one, r.argv, str(out / "runs" / r.run_id))] = r
+            except BrokenProcessPool:  # broke while idle or warming up: r never started
+                order.append(r)
+                broken = True
+                break
+        if order and not lane_busy:
+            thread = threading.Thread(target=run_here, args=(order.pop(),), daemon=True)
+            thread.start()
+            lanes[:] = [thread]
+            lane_busy = True
+        return broken
+
     try:
         while order or futures or lane_busy:
-            broken = False
-            while order and len(futures) < n_workers:
-                r = order.pop()
-                try:
-                    futures[pools[-1].submit(run_one, r.argv,
-                                             str(out / "runs" / r.run_id))] = r
-                except BrokenProcessPool:  # broke while idle or warming up: r never started
-                    order.append(r)
-                    broken = True
-                    break
-            if order and not lane_busy:
-                thread = threading.Thread(target=run_here, args=(order.pop(),), daemon=True)
-                thread.start()
-                lanes[:] = [thread]
-                lane_busy = True
+            broken = hand_out()
+            finished = []
             if futures:
                 done, _ = wait(futures, timeout=0.1, return_when=FIRST_COMPLETED)
                 for fut in done:
@@ -602,16 +611,22 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
                         broken = True
                         result = requeue_or_fail(r)
                     if result is not None:
-                        yield r, result
+                        finished.append((r, result))
             if broken and not futures:  # every run of the broken pool is back: replace it
                 pools[-1].shutdown(wait=False, cancel_futures=True)
                 pools.append(_start_workers(n_workers))
             try:
-                item = lane.get(timeout=0.0 if futures else 0.1)
+                finished.append(lane.get(timeout=0.0 if futures or finished else 0.1))
+                lane_busy = False
             except queue.Empty:
-                continue
-            lane_busy = False
-            yield item
+                pass
+            if finished:
+                # The freed lanes start their next runs before the caller writes these rows:
+                # done the other way round, a worker idled ~0.1 s per run while this process's
+                # lane thread held the GIL against the writing. (A broken pool found here is
+                # found again, and replaced, on the next pass.)
+                hand_out()
+            yield from finished
     except KeyboardInterrupt:
         for fut in futures:
             fut.cancel()

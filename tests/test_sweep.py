@@ -296,6 +296,32 @@ def test_runs_caught_in_a_broken_pool_are_retried_once(tmp_path, monkeypatch, br
         assert next(iter(results.values()))["error"] == sweep.WORKER_DIED
 
 
+class _RecordingPool(_FakePool):
+    """A :class:`_FakePool` that notes the runs it was given."""
+
+    def __init__(self):
+        super().__init__({})
+        self.submitted: list[str] = []
+
+    def submit(self, fn, argv, run_dir):
+        self.submitted.append(" ".join(argv))
+        return super().submit(fn, argv, run_dir)
+
+
+def test_a_free_worker_gets_its_next_run_before_the_finished_one_is_handed_back(tmp_path):
+    from scenarios import sweep
+
+    pool = _RecordingPool()
+    runs = _ideal_runs([0.1, 0.2, 0.3, 0.4])
+    gen = sweep._execute_local(runs, tmp_path, [pool], n_workers=1)
+    first, _ = next(gen)
+    # The worker's first run is done; its second was submitted before the first came back
+    # (the caller's row writing would otherwise keep the worker idle).
+    assert first.run_id in {r.run_id for r in runs}
+    assert len(pool.submitted) == 2, pool.submitted
+    assert len(list(gen)) == len(runs) - 1
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_ctrl_c_does_not_wait_for_a_workers_long_run(tmp_path):
