@@ -10,6 +10,8 @@ simulator.
 
 from __future__ import annotations
 
+import copy
+import functools
 from dataclasses import dataclass
 
 import mujoco
@@ -25,6 +27,20 @@ class FlangeState:
     J_flange: np.ndarray  # (6, n): [linear; angular] of the flange origin, base frame
 
 
+@functools.lru_cache(maxsize=4)
+def _compiled(spec: ArmSpec, with_camera: bool) -> mujoco.MjModel:
+    """The arm's MJCF (with the Xtion housing at the flange if ``with_camera``), compiled.
+    Parsing and compiling it took ~0.05 s, and a lab run builds its ArmModel twice."""
+    root = mjcf.from_path(str(spec.asset_path))
+    if with_camera:
+        xtion = mjcf.from_path(str(ASSETS_DIR / "xtion" / "xtion.xml"))
+        root.find("site", "flange").attach(xtion)
+    root.option.gravity = [0.0, 0.0, -9.81]
+    model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
+    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    return model
+
+
 class ArmModel:
     """FK, Jacobian and inverse dynamics of one arm in its base frame.
 
@@ -33,14 +49,9 @@ class ArmModel:
     """
 
     def __init__(self, spec: ArmSpec = IIWA14, with_camera: bool = True) -> None:
-        root = mjcf.from_path(str(spec.asset_path))
-        if with_camera and spec is IIWA14:
-            xtion = mjcf.from_path(str(ASSETS_DIR / "xtion" / "xtion.xml"))
-            root.find("site", "flange").attach(xtion)
-        root.option.gravity = [0.0, 0.0, -9.81]
         self.spec = spec
-        self.model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
-        self.model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        # Its own copy of a model compiled once per process (a copy: it is not shared state).
+        self.model = copy.copy(_compiled(spec, with_camera and spec is IIWA14))
         self.data = mujoco.MjData(self.model)
         self._site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "flange")
         self.n = len(spec.joint_names)

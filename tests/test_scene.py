@@ -47,6 +47,22 @@ def test_every_scene_compiles_and_steps_10s_without_warnings(name):
     assert np.all(np.isfinite(sim.data.qpos))
 
 
+def test_the_built_model_is_the_one_its_mjcf_compiles_to(lab):
+    # build_scene parses the MJCF once and adds the home keyframe to the parsed spec and to
+    # the MJCF tree alike; export-scene writes the tree.
+    m = lab.model
+    ref = mujoco.MjModel.from_xml_string(lab.mjcf_root.to_xml_string(),
+                                         lab.mjcf_root.get_assets())
+    for size in ("nq", "nv", "nu", "nkey", "nbody", "ngeom", "nmeshvert", "nsensordata"):
+        assert getattr(m, size) == getattr(ref, size), size
+    home, ref_home = m.key("home"), ref.key("home")
+    np.testing.assert_array_equal(home.qpos, ref_home.qpos)
+    np.testing.assert_array_equal(home.ctrl, ref_home.ctrl)
+    for field in ("geom_size", "geom_pos", "body_mass", "jnt_range", "actuator_gainprm",
+                  "mesh_vert"):
+        np.testing.assert_array_equal(getattr(m, field), getattr(ref, field), err_msg=field)
+
+
 @pytest.mark.skipif(not FEMUR_PLY.exists(), reason="shared bone meshes absent")
 def test_user_mesh_in_mm_builds_like_metres(tmp_path):
     from sim.meshes import TriMesh, load_mesh, write_stl
