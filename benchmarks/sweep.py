@@ -9,8 +9,9 @@ each with its default planners (static and paper) and duration, times ``--seeds`
 (8 runs). ``--scenario scene`` sweeps seeds of ``regassist scene`` (8 s each) instead. Each
 sweep runs as a subprocess, so start-up, worker spawning and imports are all inside the timing.
 The lab's hand-eye calibration is made once beforehand and shared, as ``regassist sweep lab``
-does. The two sweeps alternate ``--repeat`` times (2) and the speed-up is the ratio of the
-fastest of each: on this shared machine single sweeps of the same grid varied by 10-20 %.
+does. The two sweeps alternate ``--repeat`` times (3, ~6 min) and the speed-up is the ratio of
+the fastest of each: on this shared machine single sweeps of the same grid varied by 10-20 %,
+so each kind gets three chances at a quiet spell. The ratios pair by pair are printed too.
 It also prints where the time goes in those two sweeps: the runs' own wall times (from
 ``results.csv``) against the sweeps', i.e. how much slower runs are side by side and what is
 left outside the runs.
@@ -68,7 +69,7 @@ def main() -> None:
     p.add_argument("--scenario", default="lab")
     p.add_argument("--speeds", default="0.1,0.2,0.3,0.4", help="obstacle speeds (lab) [m/s]")
     p.add_argument("--seeds", type=int, default=2, help="seeds per speed")
-    p.add_argument("--repeat", type=int, default=2, help="times each sweep is timed")
+    p.add_argument("--repeat", type=int, default=3, help="times each sweep is timed")
     p.add_argument("--duration", type=float, default=None,
                    help="simulated s per run (default: the scenario's; scene: 8)")
     args = p.parse_args()
@@ -98,6 +99,8 @@ def main() -> None:
     print(f"sweep of {runs} '{args.scenario}' runs at 320x240: --jobs 1 {fmt(times[1])} s, "
           f"--jobs 2 {fmt(times[2])} s; speed-up (fastest of each) {t1 / t2:.2f}x "
           f"(target >= 1.8x)")
+    pairs = ", ".join(f"{a[0] / b[0]:.2f}x" for a, b in zip(times[1], times[2], strict=True))
+    print(f"  pair by pair (each --jobs 1 sweep against the --jobs 2 sweep after it): {pairs}")
     # Where it goes, from the same two sweeps: the runs' own wall times (results.csv) against
     # the sweep's. Side by side the runs share caches and memory bandwidth.
     slow = w2 / w1
