@@ -369,9 +369,11 @@ def build_scene(cfg: SceneConfig | None = None) -> Scene:
     """Compose, compile, and add a scene-level ``home`` keyframe."""
     cfg = cfg or SceneConfig()
     root, bone_mesh, centre_local, centre_world = compose(cfg)
-    # Written to MJCF and parsed once: the keyframe is then added to the parsed spec as well as
-    # to ``root`` (which export-scene writes). A second to_xml_string and parse cost 0.08 s a
-    # build, two builds a lab run (measured).
+    # Written to MJCF and parsed once, with a placeholder ``home`` key (first, where the tree
+    # keeps it); once home is solved, the key is filled in in the parsed spec and in ``root``
+    # (which export-scene writes) alike. A second to_xml_string and parse cost 0.08 s a build,
+    # two builds a lab run (measured).
+    home = root.keyframe.add("key", name="home")
     spec = mujoco.MjSpec.from_string(root.to_xml_string(), assets=root.get_assets())
     physics_model = spec.compile()
     q_iiwa = solve_home(physics_model, centre_world, cfg)
@@ -387,9 +389,9 @@ def build_scene(cfg: SceneConfig | None = None) -> Scene:
             act = mujoco.mj_name2id(physics_model, mujoco.mjtObj.mjOBJ_ACTUATOR,
                                     f"{prefix}/actuator{j + 1}")
             ctrl[act] = q[j]
-    root.keyframe.add("key", name="home", qpos=qpos.tolist(), ctrl=ctrl.tolist())
-    key = spec.add_key()
-    key.name, key.qpos, key.ctrl = "home", qpos, ctrl
+    home.qpos, home.ctrl = qpos.tolist(), ctrl.tolist()
+    key = spec.key("home")
+    key.qpos, key.ctrl = qpos, ctrl
     model = spec.compile()
     arms = {"iiwa": IIWA14}
     if cfg.with_lwr4:

@@ -55,12 +55,12 @@ def test_the_built_model_is_the_one_its_mjcf_compiles_to(lab):
                                          lab.mjcf_root.get_assets())
     for size in ("nq", "nv", "nu", "nkey", "nbody", "ngeom", "nmeshvert", "nsensordata"):
         assert getattr(m, size) == getattr(ref, size), size
-    home, ref_home = m.key("home"), ref.key("home")
-    np.testing.assert_array_equal(home.qpos, ref_home.qpos)
-    np.testing.assert_array_equal(home.ctrl, ref_home.ctrl)
-    for field in ("geom_size", "geom_pos", "body_mass", "jnt_range", "actuator_gainprm",
-                  "mesh_vert"):
+    assert bytes(m.names) == bytes(ref.names)  # every name, keyframes' order included
+    assert m.key(0).name == "home"
+    for field in ("key_qpos", "key_ctrl", "geom_size", "geom_pos", "body_mass", "jnt_range",
+                  "actuator_gainprm", "mesh_vert"):
         np.testing.assert_array_equal(getattr(m, field), getattr(ref, field), err_msg=field)
+    assert not np.allclose(m.key("home").qpos, 0.0)  # solved, not the placeholder
 
 
 @pytest.mark.skipif(not FEMUR_PLY.exists(), reason="shared bone meshes absent")
