@@ -555,8 +555,10 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
 
     A worker that dies breaks its whole pool: every run then in flight comes back with
     BrokenProcessPool (the culprit and its innocent neighbours alike). Those runs are queued
-    again and a fresh pool takes over; a run caught in two breaks is recorded as failed."""
+    again for the workers only (if the culprit crashed in this process, the sweep would die
+    with it) and a fresh pool takes over; a run caught in two breaks is recorded as failed."""
     order = list(reversed(todo))  # pop() from the end: grid order
+    retry: list[Run] = []  # runs of a broken pool: for a worker, never this process's lane
     lanes = [] if lanes is None else lanes  # this process's lane thread, for the caller
     futures: dict = {}
     lane: queue.Queue = queue.Queue()
@@ -573,7 +575,7 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
     def requeue_or_fail(r: Run):
         breaks[r.run_id] = breaks.get(r.run_id, 0) + 1
         if breaks[r.run_id] < 2:
-            order.append(r)  # next in line
+            retry.append(r)
             return None
         return _failed(WORKER_DIED)
 
@@ -582,12 +584,13 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
         turned out broken."""
         nonlocal lane_busy
         broken = False
-        while order and len(futures) < n_workers:
-            r = order.pop()
+        while (retry or order) and len(futures) < n_workers:
+            source = retry if retry else order  # retries first
+            r = source.pop()
             try:
                 futures[pools[-1].submit(run_one, r.argv, str(out / "runs" / r.run_id))] = r
             except BrokenProcessPool:  # broke while idle or warming up: r never started
-                order.append(r)
+                source.append(r)
                 broken = True
                 break
         if order and not lane_busy:
@@ -598,7 +601,7 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
         return broken
 
     try:
-        while order or futures or lane_busy:
+        while order or retry or futures or lane_busy:
             broken = hand_out()
             finished = []
             if futures:

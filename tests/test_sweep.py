@@ -322,6 +322,59 @@ def test_a_free_worker_gets_its_next_run_before_the_finished_one_is_handed_back(
     assert len(list(gen)) == len(runs) - 1
 
 
+class _BreakingPool:
+    """Two workers' pool: the first run's worker dies after 0.05 s, and the second run comes
+    back from the break at ``late_s``; once broken, submitting to it raises, as it does to a
+    real broken pool."""
+
+    def __init__(self, late_s: float):
+        self.late_s, self.broken, self.n = late_s, False, 0
+
+    def _die(self, fut):
+        from concurrent.futures.process import BrokenProcessPool
+
+        self.broken = True
+        fut.set_exception(BrokenProcessPool("a worker died"))
+
+    def submit(self, fn, argv, run_dir):
+        import threading
+        from concurrent.futures import Future
+        from concurrent.futures.process import BrokenProcessPool
+
+        if self.broken:
+            raise BrokenProcessPool("broken")
+        self.n += 1
+        fut = Future()
+        threading.Timer(0.05 if self.n == 1 else self.late_s, self._die, (fut,)).start()
+        return fut
+
+    def shutdown(self, wait=True, cancel_futures=False):
+        pass
+
+
+def test_a_broken_pools_runs_are_retried_by_workers_not_by_this_process(tmp_path, monkeypatch):
+    import threading
+
+    from scenarios import sweep
+
+    ran_here = []
+
+    def fake_run_one(argv, run_dir):
+        if threading.current_thread() is not threading.main_thread():  # this process's lane
+            ran_here.append(" ".join(argv))
+        return {"status": "ok", "summary": {}, "error": "", "wall_time_s": 0.0}
+
+    monkeypatch.setattr(sweep, "run_one", fake_run_one)
+    monkeypatch.setattr(sweep, "_start_workers", lambda n: _FakePool({}))
+    runs = _ideal_runs([0.1, 0.2, 0.3, 0.4])
+    results = list(sweep._execute_local(runs, tmp_path, [_BreakingPool(0.5)], n_workers=2))
+    assert sorted(r.run_id for r, _ in results) == sorted(r.run_id for r in runs)
+    assert all(res["status"] == "ok" for _, res in results)
+    # 0.1 and 0.2 were in the broken pool: retried by the fresh pool's workers. This process's
+    # lane, free while the pool was broken, took 0.3 and then 0.4, not the retry of 0.1.
+    assert ran_here == [" ".join(r.argv) for r in runs[2:]]
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_ctrl_c_does_not_wait_for_a_workers_long_run(tmp_path):
