@@ -7,6 +7,8 @@ cluster (``--backend ray``). Every run keeps its summary (``summary.json``) and 
 as each run finishes (and ``results.parquet`` is written when pyarrow is installed). Re-running
 with the same ``--out`` skips runs that finished successfully, so an interrupted sweep resumes;
 failed runs are recorded with their error, do not stop the others, and are retried on resume.
+A run whose worker process dies (with ``--jobs`` >= 2) is retried once by a fresh worker, never
+in the sweep's own process, whose crash would end the sweep.
 A row holds ``run_id``, ``status``, ``error``, ``run_wall_time_s`` [s], ``run_pid`` and
 ``run_started_unix_s`` [s since the epoch] (which process ran it, and when), then the swept
 options and the run's summary (a lab run gives one row per planner).
@@ -544,6 +546,13 @@ def _execute(todo: list[Run], out: Path, args: argparse.Namespace,
 WORKER_DIED = ("BrokenProcessPool: a worker process died in both attempts at this run "
                "(killed, out of memory or a crash in native code); re-run the sweep with the "
                "same --out to retry it")
+# Fresh pools that may break in a row, before any of their workers returns a run, until the
+# runs waiting for a retry are given up (they are never retried in this process).
+MAX_FRESH_POOL_BREAKS = 3
+WORKERS_DO_NOT_START = (
+    f"BrokenProcessPool: the sweep's worker processes died {MAX_FRESH_POOL_BREAKS} times in a "
+    "row before running anything, so this run's retry (after its worker died) could not "
+    "start; re-run the sweep with the same --out to retry it")
 
 
 def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
@@ -600,6 +609,7 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
             lane_busy = True
         return broken
 
+    fresh_breaks = 0  # pools replaced since a worker last returned a run
     try:
         while order or retry or futures or lane_busy:
             broken = hand_out()
@@ -610,6 +620,7 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
                     r = futures.pop(fut)
                     try:
                         result = fut.result()
+                        fresh_breaks = 0
                     except BrokenProcessPool:
                         broken = True
                         result = requeue_or_fail(r)
@@ -617,7 +628,13 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
                         finished.append((r, result))
             if broken and not futures:  # every run of the broken pool is back: replace it
                 pools[-1].shutdown(wait=False, cancel_futures=True)
-                pools.append(_start_workers(n_workers))
+                fresh_breaks += 1
+                if fresh_breaks > MAX_FRESH_POOL_BREAKS:  # the workers die on their own
+                    finished += [(r, _failed(WORKERS_DO_NOT_START)) for r in reversed(retry)]
+                    retry.clear()
+                    n_workers = 0  # the rest of the grid runs in this process's lane
+                else:
+                    pools.append(_start_workers(n_workers))
             try:
                 finished.append(lane.get(timeout=0.0 if futures or finished else 0.1))
                 lane_busy = False

@@ -375,6 +375,32 @@ def test_a_broken_pools_runs_are_retried_by_workers_not_by_this_process(tmp_path
     assert ran_here == [" ".join(r.argv) for r in runs[2:]]
 
 
+class _DeadPool:
+    """A pool whose workers died while starting: every submit raises."""
+
+    def submit(self, fn, argv, run_dir):
+        from concurrent.futures.process import BrokenProcessPool
+
+        raise BrokenProcessPool("a worker died while starting")
+
+    def shutdown(self, wait=True, cancel_futures=False):
+        pass
+
+
+def test_workers_that_keep_dying_at_start_fail_the_retry_and_the_rest_runs_here(tmp_path,
+                                                                                monkeypatch):
+    from scenarios import sweep
+
+    started = []
+    monkeypatch.setattr(sweep, "_start_workers", lambda n: started.append(n) or _DeadPool())
+    runs = _ideal_runs([0.1, 0.2, 0.3])
+    results = dict((r.run_id, res) for r, res in sweep._execute_local(
+        runs, tmp_path, [_FakePool({"--obstacle-speed 0.1": 1})], n_workers=1))
+    assert len(started) == sweep.MAX_FRESH_POOL_BREAKS  # then it stops replacing pools
+    assert results[runs[0].run_id]["error"] == sweep.WORKERS_DO_NOT_START
+    assert [results[r.run_id]["status"] for r in runs[1:]] == ["ok", "ok"]  # in the lane
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_ctrl_c_does_not_wait_for_a_workers_long_run(tmp_path):
