@@ -1,7 +1,7 @@
 """Real-time factor of the lab experiment and the size of its default recording (issue 6).
 
     python benchmarks/lab.py [--resolutions 320x240,640x480] [--planners static,paper]
-                             [--size-duration 20]
+                             [--repeat 3] [--size-duration 20]
 
 Runs on one core (the process pins itself to CPU 0 where the OS allows it). For each resolution
 and planner it runs the lab experiment's loop (physics, 30 Hz depth with the Xtion noise,
@@ -9,8 +9,11 @@ tracking, cone watch, escape planner and IK, and the truth metrics of the summar
 same seed: without recording, and recording to an `.rrd` as `regassist lab` does. It prints the
 real-time factor (simulated s / wall s of the loop; the hand-eye calibration, scene build and
 obstacle plan before it are not counted, the initial registration in the first frame is) and
-the cost of each stage per depth frame. Then it runs `regassist lab --duration S` with the
-default options (640x480, static and paper) and prints the size of the recording.
+the cost of each stage per depth frame. Each set-up runs ``--repeat`` times (3), round-robin
+over the set-ups; it prints the best run's factor and stages and every run's factor: repeated
+runs of the same code on this shared machine moved by 10-25 %. Then it runs
+`regassist lab --duration S` with the default options (640x480, static and paper) and prints
+the size of the recording.
 
 All numbers come from this one run: the machine is shared, so compare ratios measured together
 rather than absolute figures across runs.
@@ -97,9 +100,13 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--resolutions", default="320x240,640x480")
     p.add_argument("--planners", default="static,paper")
+    p.add_argument("--repeat", type=int, default=3,
+                   help="runs of each set-up, round-robin; the best is reported with all RTFs")
     p.add_argument("--size-duration", type=float, default=20.0,
                    help="simulated seconds of the recording-size run (0: skip it)")
     a = p.parse_args()
+    if a.repeat < 1:
+        p.error(f"--repeat {a.repeat} must be >= 1")
     pinned = pin_to_cpu0()
     tmp = Path(tempfile.mkdtemp(prefix="bench_lab_"))
     parser = argparse.ArgumentParser()
@@ -111,12 +118,19 @@ def main() -> None:
         print(f"\n{res} (obstacle {args.obstacle_speed:g} m/s, {args.noise} noise)")
         print(f"  {'planner':8s} {'recording':9s} {'RTF':>6s}  " +
               " ".join(f"{s:>13s}" for s in STAGES) + "  (ms per depth frame)")
-        for planner in a.planners.split(","):
-            for record in (False, True):
-                r = one_run(args, planner, X, tmp if record else None)
-                n = max(r["frames"], 1)
-                print(f"  {planner:8s} {'yes' if record else 'no':9s} {r['rtf']:6.2f}x  " +
-                      " ".join(f"{1e3 * r['stages'][s] / n:13.2f}" for s in STAGES))
+        configs = [(p, rec) for p in a.planners.split(",") for rec in (False, True)]
+        runs: dict = {c: [] for c in configs}
+        for _ in range(a.repeat):  # round-robin, so a noisy spell hits every set-up alike
+            for planner, record in configs:
+                runs[(planner, record)].append(one_run(args, planner, X,
+                                                       tmp if record else None))
+        for (planner, record), rs in runs.items():
+            r = max(rs, key=lambda x: x["rtf"])  # the best run, and its stages
+            n = max(r["frames"], 1)
+            every = ", ".join(f"{x['rtf']:.2f}" for x in rs)
+            print(f"  {planner:8s} {'yes' if record else 'no':9s} {r['rtf']:6.2f}x  " +
+                  " ".join(f"{1e3 * r['stages'][s] / n:13.2f}" for s in STAGES) +
+                  (f"  (runs: {every})" if len(rs) > 1 else ""))
     print("\ntargets: >= 3x (320x240) and >= 1.5x (640x480) without recording; "
           ">= 2.5x and >= 1.2x with")
     if a.size_duration > 0:
