@@ -88,6 +88,12 @@ class LabKinematicConfig:
         return self.crossing_height_m * math.tan(math.radians(self.cone_half_angle_deg))
 
 
+def _over_crossing(series: str, reduce) -> property:
+    """A read-only attribute: ``reduce`` of the array attribute ``series`` over the ticks of
+    the crossing."""
+    return property(lambda self: float(reduce(getattr(self, series)[self.in_crossing])))
+
+
 @dataclass(frozen=True)
 class KinematicCrossing:
     """Time series and metrics of one ideal crossing (arrays read-only)."""
@@ -100,21 +106,11 @@ class KinematicCrossing:
     reacting: np.ndarray
     camera_m: np.ndarray
 
-    @property
-    def los_distance_mean_m(self) -> float:
-        return float(self.los_m[self.in_crossing].mean())
-
-    @property
-    def los_distance_min_m(self) -> float:
-        return float(self.los_m[self.in_crossing].min())
-
-    @property
-    def los_tip_distance_mean_m(self) -> float:
-        return float(self.tip_m[self.in_crossing].mean())
-
-    @property
-    def los_tip_distance_min_m(self) -> float:
-        return float(self.tip_m[self.in_crossing].min())
+    # The summary's readings [m]: the mean and the minimum over the crossing of each series.
+    los_distance_mean_m = _over_crossing("los_m", np.mean)
+    los_distance_min_m = _over_crossing("los_m", np.min)
+    los_tip_distance_mean_m = _over_crossing("tip_m", np.mean)
+    los_tip_distance_min_m = _over_crossing("tip_m", np.min)
 
     @property
     def camera_turn_deg(self) -> float:

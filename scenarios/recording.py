@@ -465,9 +465,10 @@ class Recorder:
         self._pose_pos: list[np.ndarray] = []
         self._pose_quat: list[np.ndarray] = []
         self._pose_first_wall = 0.0
-        # Buffered rows per entity: path -> (kind, times, values); kind "scalar" or "transform".
-        self._columns: dict[str, tuple[str, list[float], list]] = {}
-        self._column_kinds: dict[str, str] = {}  # every path ever buffered, and its kind
+        # Buffered rows per entity: path -> (times, values).
+        self._columns: dict[str, tuple[list[float], list]] = {}
+        # Every path ever buffered, and its kind: "scalar" or "transform".
+        self._column_kinds: dict[str, str] = {}
         self._column_frames = 0  # distinct times buffered
         self._column_last_t: float | None = None
         self._column_first_wall = 0.0
@@ -790,7 +791,7 @@ class Recorder:
             self._column_frames += 1
             self._column_last_t = t
         for path, value in rows:
-            _, times, vals = self._columns.setdefault(path, (kind, [], []))
+            times, vals = self._columns.setdefault(path, ([], []))
             times.append(t)
             vals.append(value)
         if self._batch_due(self._column_frames, self.config.column_batch_frames,
@@ -807,8 +808,8 @@ class Recorder:
         self._column_frames, self._column_last_t = 0, None
         while self._columns:  # entity by entity: a failing send keeps the others buffered
             path = next(iter(self._columns))
-            kind, times, vals = self._columns.pop(path)
-            if kind == "scalar":
+            times, vals = self._columns.pop(path)
+            if self._column_kinds[path] == "scalar":
                 columns = rr.Scalars.columns(scalars=np.asarray(vals))
             else:  # the components an unbuffered log_transform writes, so both agree
                 translation, mat3x3 = (np.stack(c) for c in zip(*vals, strict=True))

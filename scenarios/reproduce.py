@@ -165,8 +165,8 @@ def write_report(out: Path, fig3: dict, robot: dict | None, labs: list[dict],
               "| speed [m/s] | planner | nearest [mm] | tip [mm] | min angle [deg] | "
               "visible min | reg. error median / max [mm] | contacts |",
               "|---|---|---|---|---|---|---|---|"]
-    near_ratios = claims.lab_ratios(labs)
-    tip_ratios = claims.lab_ratios(labs, "los_tip_distance_mean_m")
+    # Per reading, in the columns' order: the nearest point, then the tip.
+    ratios = {metric: claims.lab_ratios(labs, metric) for metric in claims.DISTANCE_METRICS}
     for s in labs:
         v = s["obstacle_speed_mps"]
         for r in s["runs"]:
@@ -177,8 +177,8 @@ def write_report(out: Path, fig3: dict, robot: dict | None, labs: list[dict],
                 f"{'' if tip is None else f'{tip * 1e3:.1f}'} | {r['angle_min_deg']:.2f} | "
                 f"{r['visible_fraction_min']:.2f} | {_num(r['registration_error_mm_median'])} / "
                 f"{_num(r['registration_error_mm_max'])} | {r['arm_contacts']} |")
-        if v in near_ratios or v in tip_ratios:
-            cells = [f"{d[v]:.2f}x" if v in d else "" for d in (near_ratios, tip_ratios)]
+        if any(v in d for d in ratios.values()):
+            cells = [f"{d[v]:.2f}x" if v in d else "" for d in ratios.values()]
             lines.append(f"|  | paper / static | {cells[0]} | {cells[1]} | | | | |")
     if ideal:
         delays = (f"{min(ideal_delays_s) * 1e3:.0f}-{max(ideal_delays_s) * 1e3:.0f} ms "
@@ -194,8 +194,7 @@ def write_report(out: Path, fig3: dict, robot: dict | None, labs: list[dict],
                   "ideal camera (tip) |", "|---|---|---|---|---|"]
         for v, ranges in sorted(ideal.items()):
             cells = []
-            for measured, metric in ((near_ratios, "los_distance_mean_m"),
-                                     (tip_ratios, "los_tip_distance_mean_m")):
+            for metric, measured in ratios.items():
                 cells.append(f"{measured[v]:.2f}x" if v in measured else "")
                 lo, hi = ranges[metric]
                 cells.append(f"{lo:.2f}-{hi:.2f}x")
