@@ -75,6 +75,44 @@ def test_user_mesh_in_mm_builds_like_metres(tmp_path):
     assert np.allclose(a.target_world_m, b.target_world_m, atol=1e-6)
 
 
+def test_a_scene_built_again_is_the_same_scene_and_the_callers_copy():
+    cfg = SceneConfig(bone=BoneConfig(parts=("femur",)))
+    a, b = build_scene(cfg), build_scene(cfg)
+    assert bytes(a.model.names) == bytes(b.model.names)
+    np.testing.assert_array_equal(a.model.mesh_vert, b.model.mesh_vert)
+    np.testing.assert_array_equal(a.home_qpos, b.home_qpos)
+    # Each caller may change its own model and arrays (the simulator sets the timestep).
+    timestep, home, target = b.model.opt.timestep, b.home_qpos.copy(), b.target_world_m.copy()
+    a.model.opt.timestep = 0.5
+    a.model.geom_group[:] = 5
+    a.home_qpos[:] = 0.0
+    a.target_world_m[:] = 0.0
+    a.arms.clear()
+    assert b.model.opt.timestep == timestep
+    assert not np.any(b.model.geom_group == 5)
+    np.testing.assert_array_equal(b.home_qpos, home)
+    np.testing.assert_array_equal(b.target_world_m, target)
+    assert set(b.arms) == {"iiwa", "lwr4"}
+    c = build_scene(cfg)  # and the next caller gets the scene as built
+    assert c.model.opt.timestep == timestep and c.arms.keys() == b.arms.keys()
+    np.testing.assert_array_equal(c.home_qpos, home)
+
+
+def test_a_bone_file_changed_on_disk_is_read_again(tmp_path):
+    from sim.meshes import TriMesh, load_mesh, write_stl
+    from sim.scene import PHANTOM_PARTS
+
+    femur = load_mesh(PHANTOM_PARTS["femur"], "m")
+    path = tmp_path / "bone.stl"
+    write_stl(femur, path)
+    cfg = SceneConfig(bone=BoneConfig(path=path, units="m"))
+    before = build_scene(cfg)
+    write_stl(TriMesh(femur.vertices_m * 1.1, femur.faces, "bigger"), path)
+    after = build_scene(cfg)
+    assert np.ptp(after.bone_mesh.vertices_m, axis=0) == pytest.approx(
+        1.1 * np.ptp(before.bone_mesh.vertices_m, axis=0))
+
+
 @pytest.mark.parametrize("distance", [1.0, 1.1, 1.2])
 def test_home_camera_looks_at_bone_centre_from_distance(distance):
     scene = build_scene(SceneConfig(camera_distance_m=distance))
