@@ -88,6 +88,14 @@ def angle_between_deg(u: np.ndarray, v: np.ndarray) -> float:
     return math.degrees(math.atan2(float(np.linalg.norm(np.cross(u, v))), float(u @ v)))
 
 
+
+def line_of_sight_distance_m(p: np.ndarray, target: np.ndarray, camera: np.ndarray) -> float:
+    """Distance [m] of the point ``p`` to the line of sight, the segment from ``target`` to
+    ``camera`` (all in one frame [m])."""
+    d = np.asarray(camera, float) - target
+    s = float(np.clip((p - target) @ d / (d @ d), 0.0, 1.0))
+    return float(np.linalg.norm(p - (target + s * d)))
+
 @dataclass(frozen=True)
 class CameraSphereState:
     """The camera as a point on a sphere about the target: ``a_m`` = target->camera [m], world."""

@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controllers.escape import angle_between_deg, line_of_sight_distance_m
 from scenarios import common
 
 NAME = "lab"
@@ -150,18 +151,6 @@ def load_series(path: Path) -> dict[str, Series]:
         raise ValueError(f"{path} was written by an older regassist (its los_m is the tool "
                          f"tip, and it has no tip_m for {', '.join(old)}); run it again")
     return out
-
-
-def _los_distance(p: np.ndarray, a0: np.ndarray, a1: np.ndarray) -> float:
-    """Distance of point p to the segment a0-a1 [m]."""
-    d = a1 - a0
-    s = float(np.clip((p - a0) @ d / (d @ d), 0.0, 1.0))
-    return float(np.linalg.norm(p - (a0 + s * d)))
-
-
-def _angle_deg(u: np.ndarray, v: np.ndarray) -> float:
-    c = float(u @ v / (np.linalg.norm(u) * np.linalg.norm(v)))
-    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
 
 def _tre_mm(vertices: np.ndarray, T_a: np.ndarray, T_b: np.ndarray) -> float:
@@ -396,8 +385,8 @@ class PlannerRun:
         tip = tr.obstacle_tip_world_m
         s.t_s.append(self.sim.time_s)
         s.los_m.append(tr.end_effector_clearance_m(target, cam))
-        s.tip_m.append(_los_distance(tip, target, cam))
-        s.angle_deg.append(_angle_deg(cam - target, tip - target))
+        s.tip_m.append(line_of_sight_distance_m(tip, target, cam))
+        s.angle_deg.append(angle_between_deg(cam - target, tip - target))
         inside = np.linalg.norm(tip - self.crossing_centre) <= self.crossing_radius
         s.in_crossing.append(bool(inside))
         if self.enter_time_s is None and self.in_cone_truth(target, cam):

@@ -37,6 +37,7 @@ import numpy as np
 from controllers.escape import (
     angle_between_deg,
     get_planner,
+    line_of_sight_distance_m,
     obstacle_angular_velocity,
     rotate_about,
 )
@@ -46,6 +47,7 @@ from scenarios.claims import DISTANCE_METRICS
 TOOL_RADIUS_M = 0.04
 UP = np.array([0.0, 0.0, 1.0])  # world vertical; the tool hangs below its sphere's centre
 ALONG = np.array([0.0, 1.0, 0.0])  # the lab's crossing direction (sim.obstacle.crossing_line)
+_TARGET = np.zeros(3)  # the bone's target point: the origin of this model
 
 
 @dataclass(frozen=True)
@@ -118,12 +120,6 @@ class KinematicCrossing:
         return angle_between_deg(self.camera_m[0], self.camera_m[-1])
 
 
-def _los_distance(p: np.ndarray, cam: np.ndarray) -> float:
-    """Distance of p to the segment from the target (origin) to ``cam`` [m]."""
-    s = float(np.clip(p @ cam / (cam @ cam), 0.0, 1.0))
-    return float(np.linalg.norm(p - s * cam))
-
-
 def _nearest_on_tool(centre: np.ndarray, cam: np.ndarray, radius_m: float) -> np.ndarray:
     """The tool sphere's point nearest to the line of sight (target->camera)."""
     a_hat = cam / np.linalg.norm(cam)
@@ -173,9 +169,9 @@ def run_crossing(cfg: LabKinematicConfig, planner: str = "paper") -> KinematicCr
     seen: list[tuple[np.ndarray, bool]] = []  # the planner's view per tick: (b, inside)
     for j in range(n):
         cams[j] = cam
-        tip_los[j] = _los_distance(tips[j], cam)
+        tip_los[j] = line_of_sight_distance_m(tips[j], _TARGET, cam)
         centre = tips[j] + cfg.tool_radius_m * UP
-        los[j] = max(0.0, _los_distance(centre, cam) - cfg.tool_radius_m)
+        los[j] = max(0.0, line_of_sight_distance_m(centre, _TARGET, cam) - cfg.tool_radius_m)
         b = _nearest_on_tool(centre, cam, cfg.tool_radius_m)
         inside = _tool_in_cone(centre, cam, cfg.tool_radius_m, half)
         seen.append((b, inside))

@@ -15,6 +15,7 @@ from controllers.escape import (
     escape_normal,
     get_planner,
     greedy_escape_axis,
+    line_of_sight_distance_m,
     obstacle_angular_velocity,
     paper_escape_axis,
     rotate_about,
@@ -256,6 +257,20 @@ def test_angle_between_deg_is_accurate_at_small_and_large_angles():
     with pytest.raises(ValueError, match=r"^angle_between_deg needs non-zero vectors"):
         angle_between_deg(u, np.zeros(3))
 
+
+def test_line_of_sight_distance_is_to_the_segment_not_the_line():
+    target, cam = np.array([0.1, 0.2, 0.0]), np.array([0.1, 0.2, 1.0])
+    assert line_of_sight_distance_m(np.array([0.4, 0.2, 0.5]), target, cam) == pytest.approx(0.3)
+    # beyond either end, the distance is to that end
+    assert line_of_sight_distance_m(np.array([0.1, 0.6, 1.3]), target, cam) == pytest.approx(0.5)
+    assert line_of_sight_distance_m(np.array([0.1, 0.2, -0.2]), target, cam) == pytest.approx(0.2)
+    # against the segment-segment distance of sim.truth, with the point as a segment
+    from sim.truth import segment_distance_m
+
+    rng = np.random.default_rng(RNG_SEED)
+    for p, a0, a1 in rng.normal(size=(50, 3, 3)):
+        assert line_of_sight_distance_m(p, a0, a1) == pytest.approx(
+            segment_distance_m(p, p, a0, a1), abs=1e-12)
 
 def test_camera_sphere_state_steps_on_its_sphere():
     state = CameraSphereState(np.array([0.0, 0.0, 1.1]))
