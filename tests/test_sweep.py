@@ -428,3 +428,48 @@ def test_ctrl_c_does_not_wait_for_a_workers_long_run(tmp_path):
     for pid in workers:
         assert not os.path.exists(f"/proc/{pid}") or \
             open(f"/proc/{pid}/stat").read().split()[2] == "Z"  # gone (or a zombie)
+
+
+def _speeds_by_seeds(speeds, seeds=("0", "1")):
+    return build_grid("lab-ideal", [("--obstacle-speed", list(speeds)), ("--seed", list(seeds))],
+                      [])
+
+
+def test_a_lane_takes_its_last_runs_settings_then_settings_no_other_lane_is_on():
+    from scenarios.sweep import _Pending, _settings
+
+    runs = _speeds_by_seeds(["0.1", "0.2", "0.3"])  # grid order: 0.1 s0, 0.1 s1, 0.2 s0, ...
+    s = [_settings(r) for r in runs]
+    assert s[0] == s[1] != s[2] == s[3]  # the seed is not a setting
+    pending = _Pending(runs)
+    assert pending.take(None, set()) is runs[0]  # lane A: the first
+    assert pending.take(None, {s[0]}) is runs[2]  # lane B: not A's speed
+    assert pending.take(s[2], {s[0]}) is runs[3]  # B again: its own speed's other seed
+    assert pending.take(s[2], {s[0]}) is runs[4]  # B: 0.2 is done, 0.1 is A's
+    pending.put_back(runs[4])  # never started: the next one again
+    assert pending.take(None, {s[4]}) is runs[1]  # A: not B's speed
+    assert pending.take(s[4], {s[0]}) is runs[4]
+    assert pending.take(s[0], {s[4]}) is runs[5]  # only B's speed is left: A takes it
+    assert not pending
+
+
+def test_each_lane_keeps_to_a_speed_across_its_seeds(tmp_path, monkeypatch):
+    import threading
+    import time
+
+    from scenarios import sweep
+
+    def fake_run_one(argv, run_dir):
+        if threading.current_thread() is not threading.main_thread():  # this process's lane
+            time.sleep(0.5)  # slow; the fake pool runs at once on the main thread
+        return {"status": "ok", "summary": {}, "error": "", "wall_time_s": 0.0}
+
+    monkeypatch.setattr(sweep, "run_one", fake_run_one)
+    pool = _RecordingPool()
+    runs = _speeds_by_seeds(["0.1", "0.2", "0.3"])
+    results = list(sweep._execute_local(runs, tmp_path, [pool], n_workers=1))
+    assert sorted(r.run_id for r, _ in results) == sorted(r.run_id for r in runs)
+    # This process's lane took 0.2 s0 while the worker ran 0.1's seeds, then 0.3's (not
+    # 0.2 s1, which the lane's speed is), and last 0.2 s1 rather than wait.
+    argv = [" ".join(r.argv) for r in runs]
+    assert pool.submitted == [argv[0], argv[1], argv[4], argv[5], argv[3]]
