@@ -543,38 +543,6 @@ def _execute(todo: list[Run], out: Path, args: argparse.Namespace,
     yield from _execute_local(todo, out, pools, n_workers, lanes)
 
 
-def _settings(r: Run) -> tuple:
-    """A run's settings but its seed: runs that share them share what a process keeps from one
-    run for the next (the lab's scene and its LWR4+ line plan, ~0.5 s a speed)."""
-    return (r.scenario, tuple(p for p in r.params if p[0] != AXES["seeds"]), r.fixed)
-
-
-class _Pending:
-    """The runs not started yet, in grid order. A lane takes the next one with the settings of
-    the lane's last run, else the next one whose settings no other lane is on, else the next:
-    over obstacle speeds x seeds, each lane then plans a speed's line once for all its seeds
-    instead of every lane planning every speed."""
-
-    def __init__(self, runs: list[Run]) -> None:
-        self.runs = list(runs)
-
-    def __bool__(self) -> bool:
-        return bool(self.runs)
-
-    def take(self, last: tuple | None, others: set) -> Run:
-        for i, r in enumerate(self.runs):
-            if _settings(r) == last:
-                return self.runs.pop(i)
-        for i, r in enumerate(self.runs):
-            if _settings(r) not in others:
-                return self.runs.pop(i)
-        return self.runs.pop(0)
-
-    def put_back(self, r: Run) -> None:
-        """``r`` was taken but never started: it is the next run again."""
-        self.runs.insert(0, r)
-
-
 WORKER_DIED = ("BrokenProcessPool: a worker process died in both attempts at this run "
                "(killed, out of memory or a crash in native code); re-run the sweep with the "
                "same --out to retry it")
@@ -598,8 +566,7 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
     BrokenProcessPool (the culprit and its innocent neighbours alike). Those runs are queued
     again for the workers only (if the culprit crashed in this process, the sweep would die
     with it) and a fresh pool takes over; a run caught in two breaks is recorded as failed."""
-    order = _Pending(todo)
-    last: dict[str, tuple | None] = {"pool": None, "here": None}  # each lane's last settings
+    order = list(reversed(todo))  # pop() from the end: grid order
     retry: list[Run] = []  # runs of a broken pool: for a worker, never this process's lane
     lanes = [] if lanes is None else lanes  # this process's lane thread, for the caller
     futures: dict = {}
@@ -627,19 +594,16 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
         nonlocal lane_busy
         broken = False
         while (retry or order) and len(futures) < n_workers:
-            a_retry = bool(retry)  # retries first
-            r = retry.pop() if a_retry else order.take(last["pool"], {last["here"]})
+            source = retry if retry else order  # retries first
+            r = source.pop()
             try:
                 futures[pools[-1].submit(run_one, r.argv, str(out / "runs" / r.run_id))] = r
             except BrokenProcessPool:  # broke while idle or warming up: r never started
-                (retry.append if a_retry else order.put_back)(r)
+                source.append(r)
                 broken = True
                 break
-            last["pool"] = _settings(r)
         if order and not lane_busy:
-            r = order.take(last["here"], {last["pool"]})
-            last["here"] = _settings(r)
-            thread = threading.Thread(target=run_here, args=(r,), daemon=True)
+            thread = threading.Thread(target=run_here, args=(order.pop(),), daemon=True)
             thread.start()
             lanes[:] = [thread]
             lane_busy = True
