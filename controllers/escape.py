@@ -79,13 +79,15 @@ def rotate_about(v: np.ndarray, omega_vec_rad_s: np.ndarray, dt_s: float) -> np.
 
 def angle_between_deg(u: np.ndarray, v: np.ndarray) -> float:
     """Angle between two non-zero vectors [deg], in [0, 180]; robust near 0 and 180 (atan2)."""
-    u = _as_vec3(u, "u")
-    v = _as_vec3(v, "v")
-    if not np.any(u) or not np.any(v):
+    ux, uy, uz = _as_vec3(u, "u").tolist()  # plain floats: the lab measures it every tick
+    vx, vy, vz = _as_vec3(v, "v").tolist()
+    if not (ux or uy or uz) or not (vx or vy or vz):
         raise ValueError(
-            f"angle_between_deg needs non-zero vectors, got {u.tolist()}, {v.tolist()}"
+            f"angle_between_deg needs non-zero vectors, got {[ux, uy, uz]}, {[vx, vy, vz]}"
         )
-    return math.degrees(math.atan2(float(np.linalg.norm(np.cross(u, v))), float(u @ v)))
+    cx, cy, cz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    return math.degrees(math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz),
+                                   ux * vx + uy * vy + uz * vz))
 
 
 
