@@ -8,6 +8,7 @@ cancels the position servo's ramp lag (e = k_v/k_p · q̇).
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 from dataclasses import dataclass
@@ -110,7 +111,10 @@ def crossing_line(target_world_m: np.ndarray, camera_world_m: np.ndarray, height
     return centre - half_length_m * d, centre + half_length_m * d
 
 
+@functools.lru_cache(maxsize=4)
 def _lwr_model(scene_cfg: SceneConfig) -> mujoco.MjModel:
+    """The LWR4+ alone on its base, for the line planner; compiled once per configuration
+    (0.11 s through PyMJCF, measured: a sweep lane plans a line per obstacle speed)."""
     root = mjcf.RootElement(model="lwr4_planner")
     frame = root.worldbody.attach(mjcf.from_path(str(LWR4.asset_path)))
     frame.pos = scene_cfg.lwr4_base_m.tolist()
@@ -134,7 +138,7 @@ def plan_line(motion: LineMotion, scene_cfg: SceneConfig, duration_s: float, dt_
 @functools.lru_cache(maxsize=4)
 def _plan_line(motion: LineMotion, scene_cfg: SceneConfig, duration_s: float, dt_s: float,
                q_home: tuple[float, ...]) -> tuple[np.ndarray, float]:
-    model = _lwr_model(scene_cfg)
+    model = copy.copy(_lwr_model(scene_cfg))  # the plan's own copy of the kept model
     cfg = mink.Configuration(model)
     q0 = np.asarray(q_home, dtype=float)
     cfg.update(q0)

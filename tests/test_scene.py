@@ -466,3 +466,11 @@ def test_a_line_is_planned_once_for_the_same_inputs(lab):
     other, _ = plan_line(motion, lab.config, 0.2, 0.01)
     assert other is not traj and len(other) < len(traj)  # other inputs, another plan
     assert np.allclose(other, traj[:len(other)])  # ... of the same line
+    from sim.obstacle import _lwr_model, _plan_line
+
+    _plan_line.cache_clear()
+    _lwr_model.cache_clear()  # planned on a freshly compiled arm, and on the kept one
+    fresh, _ = plan_line(motion, lab.config, 0.3, 0.01)
+    _plan_line.cache_clear()
+    kept, _ = plan_line(motion, lab.config, 0.3, 0.01)
+    assert np.array_equal(fresh, traj) and np.array_equal(kept, traj)
