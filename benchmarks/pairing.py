@@ -12,7 +12,8 @@ fresh processes, four ways, one after the other:
   bandwidth and whatever else the host runs;
 - **alone**: one process on both cores, as in `--jobs 1` (Open3D's thread pool uses the
   second core);
-- **pair**: two at once on both cores, as the two lanes of `--jobs 2`.
+- **pair**: two at once on both cores, as the two lanes of `--jobs 2` (each with one Mesa
+  rasterizer thread, as the sweep sets for its lanes; the pinned pair too).
 
 It prints each way's real-time factor (simulated s / wall s of the loop) per round and, from
 the medians over the rounds: the machine's pairing penalty (pinned pair against pinned alone),
@@ -55,10 +56,14 @@ def child(args: argparse.Namespace) -> None:
     print(json.dumps({"rtf": r["rtf"]}))
 
 
-def _start(args: argparse.Namespace, cpu: int) -> subprocess.Popen:
+def _start(args: argparse.Namespace, cpu: int, paired: bool = False) -> subprocess.Popen:
+    """One lab-loop process on ``cpu`` (-1: unpinned). ``paired``: with one Mesa rasterizer
+    thread, as `regassist sweep` runs its lanes (``LP_NUM_THREADS=0``, scenarios/sweep.py)."""
     cmd = [sys.executable, __file__, "--child-cpu", str(cpu), "--resolution", args.resolution,
            "--planner", args.planner, "--handeye", args.handeye]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    env = {**os.environ, "LP_NUM_THREADS": "0"} if paired else None
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                            env=env)
 
 
 def _rtfs(procs: list[subprocess.Popen]) -> list[float]:
@@ -97,9 +102,9 @@ def main() -> None:
               "per round (pairs: both processes)")
         for k in range(args.rounds):
             this = {"pinned alone": _rtfs([_start(args, 0)]),
-                    "pinned pair": _rtfs([_start(args, 0), _start(args, 1)]),
+                    "pinned pair": _rtfs([_start(args, 0, True), _start(args, 1, True)]),
                     "alone": _rtfs([_start(args, -1)]),
-                    "pair": _rtfs([_start(args, -1), _start(args, -1)])}
+                    "pair": _rtfs([_start(args, -1, True), _start(args, -1, True)])}
             for w, v in this.items():
                 rtf[w] += v
             print(f"  round {k + 1}: " + "; ".join(
