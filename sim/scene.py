@@ -12,8 +12,8 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+import hashlib
 import math
-import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,6 +52,7 @@ class BoneConfig:
     parts: tuple[str, ...] = ("femur", "tibia")
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "parts", tuple(self.parts))  # hashable: scenes are kept by it
         if self.path is None:
             bad = [p for p in self.parts if p not in PHANTOM_PARTS]
             if bad or not self.parts:
@@ -79,6 +80,8 @@ class SceneConfig:
     timestep_s: float = 0.002
 
     def __post_init__(self) -> None:
+        for name in ("bone_offset_m", "lwr4_base_xyz_m", "offscreen_size"):  # hashable, as a key
+            object.__setattr__(self, name, tuple(getattr(self, name)))
         if not 1.0 <= self.camera_distance_m <= 1.2:
             raise ValueError(
                 f"camera distance {self.camera_distance_m} m is outside the allowed 1.0-1.2 m"
@@ -124,7 +127,7 @@ class Scene:
     """A compiled scene plus what the simulator needs to know about it."""
 
     config: SceneConfig
-    mjcf_root: mjcf.RootElement
+    mjcf_root: mjcf.RootElement  # shared by every copy of a build (build_scene): read only
     model: mujoco.MjModel
     arms: dict[str, ArmSpec]
     bone_mesh: TriMesh  # in the bone body frame [m]
@@ -376,29 +379,32 @@ def build_scene(cfg: SceneConfig | None = None) -> Scene:
     the first time, 0.27-0.29 s after, mostly PyMJCF's parse and write; measured). Every call
     gets its own copy of the compiled model and of the arrays, since the simulator sets the
     model's timestep and the camera hides geom groups; the MJCF tree and the bone mesh are
-    shared, to be read only. A user's bone file is keyed by its size and modification time too,
-    so a file changed on disk is read again."""
+    shared, to be read only. A user's bone file is keyed by a digest of its bytes too, so a
+    file changed on disk is read again."""
     cfg = cfg or SceneConfig()
-    built = _built_scene(cfg, _file_stamp(cfg.bone.path))
+    built = _built_scene(cfg, _file_digest(cfg.bone.path))
     return dataclasses.replace(built, model=copy.copy(built.model),
                                bone_centre_local_m=built.bone_centre_local_m.copy(),
                                arms=dict(built.arms), home_qpos=built.home_qpos.copy(),
                                target_world_m=built.target_world_m.copy())
 
 
-def _file_stamp(path: Path | None) -> tuple[int, int] | None:
-    """(size [B], modification time [ns]) of ``path``; None if there is no file to read (the
-    build then fails with the mesh loader's own message)."""
+def _file_digest(path: Path | None) -> str | None:
+    """A digest of the file's bytes (~2 ms for the 1.3 MB femur); None if there is no file to
+    read (the build then fails with the mesh loader's own message). Size and modification time
+    would not do: a rewrite with as many triangles keeps the size, and ``cp -p`` or a coarse
+    clock keeps the time."""
+    if path is None:
+        return None
     try:
-        st = os.stat(path) if path is not None else None
+        return hashlib.blake2b(Path(path).read_bytes(), digest_size=16).hexdigest()
     except OSError:
         return None
-    return None if st is None else (st.st_size, st.st_mtime_ns)
 
 
 @functools.lru_cache(maxsize=4)
-def _built_scene(cfg: SceneConfig, bone_file_stamp: tuple[int, int] | None) -> Scene:
-    """The scene :func:`build_scene` hands out copies of (``bone_file_stamp`` is only a key)."""
+def _built_scene(cfg: SceneConfig, bone_file_digest: str | None) -> Scene:
+    """The scene :func:`build_scene` hands out copies of (``bone_file_digest`` is only a key)."""
     root, bone_mesh, centre_local, centre_world = compose(cfg)
     # Written to MJCF and parsed once, with a placeholder ``home`` key (first, where the tree
     # keeps it); once home is solved, the key is filled in in the parsed spec and in ``root``

@@ -78,27 +78,42 @@ def test_user_mesh_in_mm_builds_like_metres(tmp_path):
 def test_a_scene_built_again_is_the_same_scene_and_the_callers_copy():
     cfg = SceneConfig(bone=BoneConfig(parts=("femur",)))
     a, b = build_scene(cfg), build_scene(cfg)
+    assert a.mjcf_root is b.mjcf_root  # built once: the tree is shared, to be read only
+    assert a.model is not b.model
     assert bytes(a.model.names) == bytes(b.model.names)
     np.testing.assert_array_equal(a.model.mesh_vert, b.model.mesh_vert)
     np.testing.assert_array_equal(a.home_qpos, b.home_qpos)
     # Each caller may change its own model and arrays (the simulator sets the timestep).
     timestep, home, target = b.model.opt.timestep, b.home_qpos.copy(), b.target_world_m.copy()
+    centre = b.bone_centre_local_m.copy()
     a.model.opt.timestep = 0.5
     a.model.geom_group[:] = 5
     a.home_qpos[:] = 0.0
     a.target_world_m[:] = 0.0
+    a.bone_centre_local_m[:] = 0.0
     a.arms.clear()
     assert b.model.opt.timestep == timestep
     assert not np.any(b.model.geom_group == 5)
     np.testing.assert_array_equal(b.home_qpos, home)
     np.testing.assert_array_equal(b.target_world_m, target)
+    np.testing.assert_array_equal(b.bone_centre_local_m, centre)
     assert set(b.arms) == {"iiwa", "lwr4"}
     c = build_scene(cfg)  # and the next caller gets the scene as built
     assert c.model.opt.timestep == timestep and c.arms.keys() == b.arms.keys()
     np.testing.assert_array_equal(c.home_qpos, home)
 
 
+
+def test_configs_given_lists_are_the_same_configs():
+    listed = SceneConfig(bone=BoneConfig(parts=["femur"]), offscreen_size=[320, 240],
+                         bone_offset_m=[0.0, 0.0], lwr4_base_xyz_m=[1.75, 0.0, -0.30])
+    tupled = SceneConfig(bone=BoneConfig(parts=("femur",)), offscreen_size=(320, 240))
+    assert listed == tupled and hash(listed) == hash(tupled)
+    assert build_scene(listed).mjcf_root is build_scene(tupled).mjcf_root
+
 def test_a_bone_file_changed_on_disk_is_read_again(tmp_path):
+    import os
+
     from sim.meshes import TriMesh, load_mesh, write_stl
     from sim.scene import PHANTOM_PARTS
 
@@ -107,7 +122,9 @@ def test_a_bone_file_changed_on_disk_is_read_again(tmp_path):
     write_stl(femur, path)
     cfg = SceneConfig(bone=BoneConfig(path=path, units="m"))
     before = build_scene(cfg)
+    stat = path.stat()
     write_stl(TriMesh(femur.vertices_m * 1.1, femur.faces, "bigger"), path)
+    os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns))  # as cp -p would: same size, time
     after = build_scene(cfg)
     assert np.ptp(after.bone_mesh.vertices_m, axis=0) == pytest.approx(
         1.1 * np.ptp(before.bone_mesh.vertices_m, axis=0))
@@ -474,3 +491,4 @@ def test_a_line_is_planned_once_for_the_same_inputs(lab):
     _plan_line.cache_clear()
     kept, _ = plan_line(motion, lab.config, 0.3, 0.01)
     assert np.array_equal(fresh, traj) and np.array_equal(kept, traj)
+    assert _lwr_model.cache_info().hits == 1  # the second plan compiled no arm
