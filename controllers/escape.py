@@ -91,12 +91,20 @@ def angle_between_deg(u: np.ndarray, v: np.ndarray) -> float:
 
 
 
-def line_of_sight_distance_m(p: np.ndarray, target: np.ndarray, camera: np.ndarray) -> float:
-    """Distance [m] of the point ``p`` to the line of sight, the segment from ``target`` to
-    ``camera`` (all in one frame [m])."""
-    d = np.asarray(camera, float) - target
-    s = float(np.clip((p - target) @ d / (d @ d), 0.0, 1.0))
-    return float(np.linalg.norm(p - (target + s * d)))
+def sight_segment_distance_m(p: np.ndarray, target: np.ndarray, camera: np.ndarray) -> float:
+    """Distance [m] of the point ``p`` to the line of sight as a *segment*, from ``target`` to
+    ``camera`` (all in one frame [m]): beyond either end, the distance to that end. (The cone
+    watch's :func:`perception.cone.line_of_sight_distance_m` is to the infinite line, vectorised,
+    and takes the line's direction.)"""
+    p, t, c = _as_vec3(p, "p"), _as_vec3(target, "target"), _as_vec3(camera, "camera")
+    d = c - t
+    dd = float(d @ d)
+    if dd == 0.0:
+        raise ValueError(f"the line of sight has no length: target and camera are both at "
+                         f"{t.tolist()}")
+    s = min(1.0, max(0.0, float((p - t) @ d) / dd))
+    return float(np.linalg.norm(p - (t + s * d)))
+
 
 @dataclass(frozen=True)
 class CameraSphereState:

@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.escape import angle_between_deg, line_of_sight_distance_m
+from controllers.escape import angle_between_deg, sight_segment_distance_m
 from scenarios import common
 
 NAME = "lab"
@@ -385,7 +385,7 @@ class PlannerRun:
         tip = tr.obstacle_tip_world_m
         s.t_s.append(self.sim.time_s)
         s.los_m.append(tr.end_effector_clearance_m(target, cam))
-        s.tip_m.append(line_of_sight_distance_m(tip, target, cam))
+        s.tip_m.append(sight_segment_distance_m(tip, target, cam))
         s.angle_deg.append(angle_between_deg(cam - target, tip - target))
         inside = np.linalg.norm(tip - self.crossing_centre) <= self.crossing_radius
         s.in_crossing.append(bool(inside))

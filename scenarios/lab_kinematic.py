@@ -37,9 +37,9 @@ import numpy as np
 from controllers.escape import (
     angle_between_deg,
     get_planner,
-    line_of_sight_distance_m,
     obstacle_angular_velocity,
     rotate_about,
+    sight_segment_distance_m,
 )
 from scenarios.claims import DISTANCE_METRICS
 
@@ -169,9 +169,9 @@ def run_crossing(cfg: LabKinematicConfig, planner: str = "paper") -> KinematicCr
     seen: list[tuple[np.ndarray, bool]] = []  # the planner's view per tick: (b, inside)
     for j in range(n):
         cams[j] = cam
-        tip_los[j] = line_of_sight_distance_m(tips[j], _TARGET, cam)
+        tip_los[j] = sight_segment_distance_m(tips[j], _TARGET, cam)
         centre = tips[j] + cfg.tool_radius_m * UP
-        los[j] = max(0.0, line_of_sight_distance_m(centre, _TARGET, cam) - cfg.tool_radius_m)
+        los[j] = max(0.0, sight_segment_distance_m(centre, _TARGET, cam) - cfg.tool_radius_m)
         b = _nearest_on_tool(centre, cam, cfg.tool_radius_m)
         inside = _tool_in_cone(centre, cam, cfg.tool_radius_m, half)
         seen.append((b, inside))

@@ -463,10 +463,6 @@ def nominal_hand_eye(arm_model) -> np.ndarray:
     return np.linalg.inv(T_be) @ T_bc
 
 
-def _angle_deg(u: np.ndarray, v: np.ndarray) -> float:
-    return math.degrees(math.atan2(float(np.linalg.norm(np.cross(u, v))), float(u @ v)))
-
-
 class RobotStudy:
     """The robot-mode world, built once and reset for every case (see RobotModeConfig).
 
@@ -619,12 +615,12 @@ class RobotStudy:
             a = T_wc[:3, 3] - target
             b = obstacle[j] - target
             camera[j] = a
-            angle[j] = _angle_deg(a, b)
+            angle[j] = angle_between_deg(a, b)
             in_cone[j] = bool(angle[j] < half and np.linalg.norm(b) < np.linalg.norm(a))
             surface_in = angle[j] < half + math.degrees(entry_pad)
             if surface_in and first_entry is None:
                 first_entry = t
-            aim[j] = _angle_deg(-T_wc[:3, 2], -a)
+            aim[j] = angle_between_deg(-T_wc[:3, 2], -a)
             dist_err[j] = 1e3 * (float(np.linalg.norm(a)) - radius)
             q = s.joint_positions("iiwa")
             margin = float(np.min(np.minimum(q - lim[:, 0], lim[:, 1] - q)))
@@ -653,7 +649,7 @@ class RobotStudy:
                 a_est = T_wc_est[:3, 3] - target
                 b_pred = obs.predict_b(t)
                 if b_pred is not None and np.any(b_pred):
-                    watch_angle[j] = _angle_deg(a_est, b_pred)
+                    watch_angle[j] = angle_between_deg(a_est, b_pred)
                     react = bool(watch_angle[j] < half
                                  and np.linalg.norm(b_pred) < np.linalg.norm(a_est))
                     reacting[j] = react
@@ -674,7 +670,7 @@ class RobotStudy:
         for arr in arrays:
             arr.setflags(write=False)
         min_angle = float(angle.min())
-        max_arc = max(_angle_deg(a0_hat, c) for c in camera)
+        max_arc = max(angle_between_deg(a0_hat, c) for c in camera)
         return RobotCaseResult(
             speed_ratio=float(speed_ratio),
             offset_deg=float(offset_deg),
