@@ -1,25 +1,26 @@
-"""Why a `regassist sweep --jobs 2` is not twice as fast: the machine's own pairing penalty
-against what a lab run takes from the second core, measured in one run.
+"""Why `regassist sweep --jobs 2` is not twice as fast, measured in one run.
 
     python benchmarks/pairing.py [--rounds 3] [--resolution 320x240] [--planner paper]
 
+It sets the machine's own pairing penalty against what a lab run takes from the second core.
 Each round runs the lab experiment's loop (as `benchmarks/lab.py` does, without recording) in
-fresh processes, four ways, one after the other:
+fresh processes, four ways, one after the other (the order rotates from round to round):
 
-- **pinned alone**: one process pinned to CPU 0;
-- **pinned pair**: two at once, pinned to CPU 0 and CPU 1. They share no core and no thread
-  pool, so whatever makes them slower than *pinned alone* is the machine: its caches, memory
-  bandwidth and whatever else the host runs;
-- **alone**: one process on both cores, as in `--jobs 1` (Open3D's thread pool uses the
-  second core);
-- **pair**: two at once on both cores, as the two lanes of `--jobs 2` (each with one Mesa
-  rasterizer thread, as the sweep sets for its lanes; the pinned pair too).
+- **pinned alone**: one process pinned to one CPU;
+- **pinned pair**: two at once, pinned to two CPUs. They share no core and no threads, so
+  whatever makes them slower than *pinned alone* is the machine: its caches, memory bandwidth
+  and whatever else the host runs;
+- **alone**: one process on both cores, as in `--jobs 1` (Open3D's thread pool and Mesa's
+  rasterizer threads use the second core);
+- **pair**: two at once on both cores, as the two lanes of `--jobs 2`.
 
-It prints each way's real-time factor (simulated s / wall s of the loop) per round and, from
-the medians over the rounds: the machine's pairing penalty (pinned pair against pinned alone),
-the second core's help to one run (alone against pinned alone), the slowdown of a sweep's lanes
-(pair against alone) and the speed-up two such lanes can give at most, 2 x pair / alone, before
-any time outside the runs. Pinning needs Linux; elsewhere it says so and stops.
+The pinned ways and the pair run with one Mesa rasterizer thread (``LP_NUM_THREADS=0``), as
+`regassist sweep` runs its lanes. It prints each way's real-time factor (simulated s / wall s
+of the loop) per round and, from the medians over the rounds: the machine's pairing penalty
+(pinned pair against pinned alone), the second core's help to one run (alone against pinned
+alone), the slowdown of a sweep's lanes (pair against alone) and the speed-up two such lanes
+can give at most, 2 x pair / alone, before any time outside the runs. Pinning needs Linux and
+two CPUs; elsewhere it says so and stops.
 """
 
 from __future__ import annotations
@@ -56,25 +57,37 @@ def child(args: argparse.Namespace) -> None:
     print(json.dumps({"rtf": r["rtf"]}))
 
 
-def _start(args: argparse.Namespace, cpu: int, paired: bool = False) -> subprocess.Popen:
-    """One lab-loop process on ``cpu`` (-1: unpinned). ``paired``: with one Mesa rasterizer
-    thread, as `regassist sweep` runs its lanes (``LP_NUM_THREADS=0``, scenarios/sweep.py)."""
+def _start(args: argparse.Namespace, cpu: int, one_rasterizer_thread: bool):
+    """One lab-loop process on ``cpu`` (-1: unpinned), and the file its stderr goes to (a
+    file, not a pipe: a partner's full pipe would stall it while the first is waited for)."""
     cmd = [sys.executable, __file__, "--child-cpu", str(cpu), "--resolution", args.resolution,
            "--planner", args.planner, "--handeye", args.handeye]
-    env = {**os.environ, "LP_NUM_THREADS": "0"} if paired else None
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                            env=env)
+    env = {**os.environ, "LP_NUM_THREADS": "0"} if one_rasterizer_thread else None
+    err = tempfile.TemporaryFile(mode="w+")
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, env=env), err
 
 
-def _rtfs(procs: list[subprocess.Popen]) -> list[float]:
-    out = []
-    for p in procs:
-        stdout, _ = p.communicate()
-        if p.returncode != 0:
-            raise SystemExit(f"a lab run exited with {p.returncode}; run benchmarks/lab.py to "
-                             "see why")
-        out.append(json.loads(stdout.strip().splitlines()[-1])["rtf"])
-    return out
+def _rtfs(args: argparse.Namespace, cpus: list[int], one_rasterizer_thread: bool) -> list[float]:
+    """Real-time factors of processes started together, one per entry of ``cpus``."""
+    started = [_start(args, c, one_rasterizer_thread) for c in cpus]
+    procs = [p for p, _ in started]
+    try:
+        out = []
+        for p, err in started:
+            stdout, _ = p.communicate()
+            if p.returncode != 0:
+                err.seek(0)
+                why = (err.read().strip().splitlines() or ["no message"])[-1]
+                raise SystemExit(f"a lab run exited with {p.returncode}: {why}")
+            out.append(json.loads(stdout.strip().splitlines()[-1])["rtf"])
+        return out
+    finally:
+        for _, err in started:
+            err.close()
+        for p in procs:  # a failed partner must not keep running on the shared machine
+            if p.poll() is None:
+                p.kill()
+                p.wait()
 
 
 def main() -> None:
@@ -90,26 +103,39 @@ def main() -> None:
         return
     if args.rounds < 1:
         p.error(f"--rounds {args.rounds} must be >= 1")
-    if not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2:
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from scenarios import lab
+
+    check = argparse.ArgumentParser(exit_on_error=False)  # the lab's own checks, up front
+    lab.add_arguments(check)
+    try:
+        check.parse_args(["--resolution", args.resolution, "--planners", args.planner])
+    except argparse.ArgumentError as err:
+        p.error(str(err).replace("--planners", "--planner"))
+    cpus = sorted(os.sched_getaffinity(0))[:2] if hasattr(os, "sched_getaffinity") else []
+    if len(cpus) < 2:
         raise SystemExit("pairing.py needs Linux and at least two CPUs to pin to")
+    ways = {"pinned alone": ([cpus[0]], True), "pinned pair": (cpus, True),
+            "alone": ([-1], False), "pair": ([-1, -1], True)}
     with tempfile.TemporaryDirectory() as tmp:
         args.handeye = str(Path(tmp) / "handeye.json")
-        subprocess.run([sys.executable, "-m", "scenarios", "calibrate", "--out", args.handeye,
-                        "--save", str(Path(tmp) / "calibrate.rrd"), "--json"], check=True,
-                       capture_output=True, cwd=Path(__file__).resolve().parents[1])
+        cal = subprocess.run([sys.executable, "-m", "scenarios", "calibrate", "--out",
+                              args.handeye, "--save", str(Path(tmp) / "calibrate.rrd"), "--json"],
+                             capture_output=True, text=True,
+                             cwd=Path(__file__).resolve().parents[1])
+        if cal.returncode != 0:
+            why = (cal.stderr.strip().splitlines() or ["no message"])[-1]
+            raise SystemExit(f"the hand-eye calibration failed ({cal.returncode}): {why}")
         rtf: dict[str, list[float]] = {w: [] for w in WAYS}
-        print(f"lab loop at {args.resolution}, planner {args.planner}: real-time factor "
-              "per round (pairs: both processes)")
+        print(f"lab loop at {args.resolution}, planner {args.planner}, CPUs {cpus}: real-time "
+              "factor per round (pairs: both processes)")
         for k in range(args.rounds):
-            this = {"pinned alone": _rtfs([_start(args, 0)]),
-                    "pinned pair": _rtfs([_start(args, 0, True), _start(args, 1, True)]),
-                    "alone": _rtfs([_start(args, -1)]),
-                    "pair": _rtfs([_start(args, -1, True), _start(args, -1, True)])}
+            order = WAYS[k % len(WAYS):] + WAYS[:k % len(WAYS)]  # no way always runs first
+            this = {w: _rtfs(args, *ways[w]) for w in order}
             for w, v in this.items():
                 rtf[w] += v
             print(f"  round {k + 1}: " + "; ".join(
-                f"{w} " + ", ".join(f"{x:.2f}" for x in v) for w, v in this.items()),
-                flush=True)
+                f"{w} " + ", ".join(f"{x:.2f}" for x in this[w]) for w in WAYS), flush=True)
     med = {w: statistics.median(v) for w, v in rtf.items()}
     print("medians: " + ", ".join(f"{w} {med[w]:.2f}x" for w in WAYS))
     print(f"  the machine's pairing penalty (pinned pair against pinned alone): each run "
