@@ -258,7 +258,14 @@ def test_angle_between_deg_is_accurate_at_small_and_large_angles():
         angle_between_deg(u, np.zeros(3))
 
 
-def test_line_of_sight_distance_is_to_the_segment_not_the_line():
+
+def test_angle_between_deg_matches_the_cross_and_dot_product_formula():
+    rng = np.random.default_rng(RNG_SEED)
+    for u, v in rng.normal(size=(200, 2, 3)):
+        ref = math.degrees(math.atan2(np.linalg.norm(np.cross(u, v)), u @ v))
+        assert angle_between_deg(u, v) == pytest.approx(ref, abs=1e-12)
+
+def test_sight_segment_distance_is_to_the_segment_not_the_line():
     target, cam = np.array([0.1, 0.2, 0.0]), np.array([0.1, 0.2, 1.0])
     assert sight_segment_distance_m(np.array([0.4, 0.2, 0.5]), target, cam) == pytest.approx(0.3)
     # beyond either end, the distance is to that end
