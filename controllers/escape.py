@@ -90,7 +90,6 @@ def angle_between_deg(u: np.ndarray, v: np.ndarray) -> float:
                                    ux * vx + uy * vy + uz * vz))
 
 
-
 def sight_segment_distance_m(p: np.ndarray, target: np.ndarray, camera: np.ndarray) -> float:
     """Distance [m] of the point ``p`` to the line of sight as a *segment*, from ``target`` to
     ``camera`` (all in one frame [m]): beyond either end, the distance to that end. (The cone

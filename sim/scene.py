@@ -93,7 +93,6 @@ class SceneConfig:
         if not (math.isfinite(self.timestep_s) and self.timestep_s > 0):
             raise ValueError(f"timestep {self.timestep_s} s must be a positive number")
 
-
     @property
     def lab_shift_m(self) -> np.ndarray:
         """How far the patient side of the lab (table, floor, LWR4+) moves from its 1.1 m layout.

@@ -258,12 +258,12 @@ def test_angle_between_deg_is_accurate_at_small_and_large_angles():
         angle_between_deg(u, np.zeros(3))
 
 
-
 def test_angle_between_deg_matches_the_cross_and_dot_product_formula():
     rng = np.random.default_rng(RNG_SEED)
     for u, v in rng.normal(size=(200, 2, 3)):
         ref = math.degrees(math.atan2(np.linalg.norm(np.cross(u, v)), u @ v))
         assert angle_between_deg(u, v) == pytest.approx(ref, abs=1e-12)
+
 
 def test_sight_segment_distance_is_to_the_segment_not_the_line():
     target, cam = np.array([0.1, 0.2, 0.0]), np.array([0.1, 0.2, 1.0])
@@ -285,6 +285,7 @@ def test_sight_segment_distance_is_to_the_segment_not_the_line():
         sight_segment_distance_m(np.zeros(3), target, target)
     with pytest.raises(ValueError, match=r"^p must be finite"):
         sight_segment_distance_m(np.array([np.nan, 0, 0]), target, cam)
+
 
 def test_camera_sphere_state_steps_on_its_sphere():
     state = CameraSphereState(np.array([0.0, 0.0, 1.1]))

@@ -103,13 +103,13 @@ def test_a_scene_built_again_is_the_same_scene_and_the_callers_copy():
     np.testing.assert_array_equal(c.home_qpos, home)
 
 
-
 def test_configs_given_lists_are_the_same_configs():
     listed = SceneConfig(bone=BoneConfig(parts=["femur"]), offscreen_size=[320, 240],
                          bone_offset_m=[0.0, 0.0], lwr4_base_xyz_m=[1.75, 0.0, -0.30])
     tupled = SceneConfig(bone=BoneConfig(parts=("femur",)), offscreen_size=(320, 240))
     assert listed == tupled and hash(listed) == hash(tupled)
     assert build_scene(listed).mjcf_root is build_scene(tupled).mjcf_root
+
 
 def test_a_bone_file_changed_on_disk_is_read_again(tmp_path):
     import os
