@@ -138,12 +138,13 @@ def main() -> None:
                 f"{w} " + ", ".join(f"{x:.2f}" for x in this[w]) for w in WAYS), flush=True)
     med = {w: statistics.median(v) for w, v in rtf.items()}
     print("medians: " + ", ".join(f"{w} {med[w]:.2f}x" for w in WAYS))
-    print(f"  the machine's pairing penalty (pinned pair against pinned alone): each run "
-          f"{(med['pinned alone'] / med['pinned pair'] - 1) * 100:+.0f} % slower")
-    print(f"  the second core's help to one run (alone against pinned alone): "
-          f"{(med['alone'] / med['pinned alone'] - 1) * 100:+.0f} % faster")
+    # Each as a run's extra wall time: + is slower in the first of the two, - faster.
+    print(f"  the machine's pairing penalty (pinned pair against pinned alone): "
+          f"{(med['pinned alone'] / med['pinned pair'] - 1) * 100:+.0f} % a run")
+    print(f"  the second core's help to one run (pinned alone against alone): "
+          f"{(med['alone'] / med['pinned alone'] - 1) * 100:+.0f} % a run")
     print(f"  a sweep lane's slowdown (pair against alone): "
-          f"{(med['alone'] / med['pair'] - 1) * 100:+.0f} %")
+          f"{(med['alone'] / med['pair'] - 1) * 100:+.0f} % a run")
     print(f"  so --jobs 2 can give at most {2 * med['pair'] / med['alone']:.2f}x over --jobs 1 "
           "before any time outside the runs (target >= 1.8x)")
 
