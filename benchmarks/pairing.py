@@ -34,6 +34,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the project
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/lab.py
+
 WAYS = ("pinned alone", "pinned pair", "alone", "pair")
 
 
@@ -41,8 +44,6 @@ def child(args: argparse.Namespace) -> None:
     """One process: optionally pinned, one warm-up run, then one timed run; prints JSON."""
     if args.cpu >= 0:
         os.sched_setaffinity(0, {args.cpu})
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     import lab as bench  # benchmarks/lab.py: the instrumented loop
 
     import sim  # noqa: F401  (selects the GL backend first)
@@ -70,7 +71,6 @@ def _start(args: argparse.Namespace, cpu: int, one_rasterizer_thread: bool):
 def _rtfs(args: argparse.Namespace, cpus: list[int], one_rasterizer_thread: bool) -> list[float]:
     """Real-time factors of processes started together, one per entry of ``cpus``."""
     started = [_start(args, c, one_rasterizer_thread) for c in cpus]
-    procs = [p for p, _ in started]
     try:
         out = []
         for p, err in started:
@@ -82,12 +82,11 @@ def _rtfs(args: argparse.Namespace, cpus: list[int], one_rasterizer_thread: bool
             out.append(json.loads(stdout.strip().splitlines()[-1])["rtf"])
         return out
     finally:
-        for _, err in started:
-            err.close()
-        for p in procs:  # a failed partner must not keep running on the shared machine
+        for p, err in started:  # a failed partner must not keep running on the shared machine
             if p.poll() is None:
                 p.kill()
                 p.wait()
+            err.close()
 
 
 def main() -> None:
@@ -103,7 +102,7 @@ def main() -> None:
         return
     if args.rounds < 1:
         p.error(f"--rounds {args.rounds} must be >= 1")
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    import sim  # noqa: F401  (selects the GL backend first)
     from scenarios import lab
 
     check = argparse.ArgumentParser(exit_on_error=False)  # the lab's own checks, up front
@@ -119,13 +118,7 @@ def main() -> None:
             "alone": ([-1], False), "pair": ([-1, -1], True)}
     with tempfile.TemporaryDirectory() as tmp:
         args.handeye = str(Path(tmp) / "handeye.json")
-        cal = subprocess.run([sys.executable, "-m", "scenarios", "calibrate", "--out",
-                              args.handeye, "--save", str(Path(tmp) / "calibrate.rrd"), "--json"],
-                             capture_output=True, text=True,
-                             cwd=Path(__file__).resolve().parents[1])
-        if cal.returncode != 0:
-            why = (cal.stderr.strip().splitlines() or ["no message"])[-1]
-            raise SystemExit(f"the hand-eye calibration failed ({cal.returncode}): {why}")
+        lab.handeye_estimate(check.parse_args(["--handeye", args.handeye]))  # stored, once
         rtf: dict[str, list[float]] = {w: [] for w in WAYS}
         print(f"lab loop at {args.resolution}, planner {args.planner}, CPUs {cpus}: real-time "
               "factor per round (pairs: both processes)")
