@@ -11,7 +11,14 @@ real-time factor (simulated s / wall s of the loop; the hand-eye calibration, sc
 obstacle plan before it are not counted, the initial registration in the first frame is) and
 the cost of each stage per depth frame. Each set-up runs ``--repeat`` times (3), round-robin
 over the set-ups; it prints the best run's factor and stages and every run's factor: repeated
-runs of the same code on this shared machine moved by 10-25 %. Then it runs
+runs of the same code on this shared machine moved by 10-25 %.
+
+In the same rounds it times what the issue gives as the bound: render plus physics alone
+(benchmarks/realtime.py's "+ depth render (clean)" set-up: both arms, 30 Hz clean depth, nothing
+else), "near 3x and 9x" at 640x480 and 320x240 on the machine the targets were set on. It
+prints each lab factor as a share of that bound beside the targets' share (3/9 and 1.5/3):
+this machine's speed moved by a third between days, and the share tells the code's cost from
+the machine's. Then it runs
 `regassist lab --duration S` with the default options (640x480, static and paper) and prints
 the size of the recording.
 
@@ -36,10 +43,16 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from _pin import pin_to_cpu0  # noqa: E402
+from realtime import run as render_physics_run  # noqa: E402
 
 import sim  # noqa: E402,F401  (selects the GL backend first)
 from scenarios import lab  # noqa: E402
 from scenarios.recording import Recorder  # noqa: E402
+
+# The issue's "render plus physics alone bound it near 3x and 9x", and the targets without and
+# with recording: the share of the bound each target asks for is the ratio of the two.
+ISSUE_BOUND = {"320x240": 9.0, "640x480": 3.0}
+TARGETS = {"320x240": (3.0, 2.5), "640x480": (1.5, 1.2)}
 
 STAGES = ("render+noise", "tracking", "cone watch", "control", "truth metrics", "recording")
 
@@ -93,6 +106,7 @@ def one_run(args: argparse.Namespace, planner: str, X, record_dir: Path | None) 
         run.sim.close()
     summary = run.summary(wall)
     return {"rtf": summary["real_time_factor"], "frames": run.sim.frames_rendered,
+            "sim_s": summary["sim_time_s"],
             "stages": totals, "lost": summary["tracking_lost_frames"]}
 
 
@@ -120,10 +134,14 @@ def main() -> None:
               " ".join(f"{s:>13s}" for s in STAGES) + "  (ms per depth frame)")
         configs = [(p, rec) for p in a.planners.split(",") for rec in (False, True)]
         runs: dict = {c: [] for c in configs}
+        bound: list[float] = []
         for _ in range(a.repeat):  # round-robin, so a noisy spell hits every set-up alike
             for planner, record in configs:
                 runs[(planner, record)].append(one_run(args, planner, X,
                                                        tmp if record else None))
+            sim_s = max(r["sim_s"] for rs in runs.values() for r in rs)
+            bound.append(render_physics_run(args.resolution, sim_s, render=True, noise=False,
+                                            do_backproject=False, record=False)["rtf"])
         for (planner, record), rs in runs.items():
             r = max(rs, key=lambda x: x["rtf"])  # the best run, and its stages
             n = max(r["frames"], 1)
@@ -131,6 +149,17 @@ def main() -> None:
             print(f"  {planner:8s} {'yes' if record else 'no':9s} {r['rtf']:6.2f}x  " +
                   " ".join(f"{1e3 * r['stages'][s] / n:13.2f}" for s in STAGES) +
                   (f"  (runs: {every})" if len(rs) > 1 else ""))
+        b = max(bound)
+        print(f"  render + physics alone (the bound): {b:.2f}x (runs: "
+              f"{', '.join(f'{x:.2f}' for x in bound)}; the issue's machine: near "
+              f"{ISSUE_BOUND.get(res, float('nan')):g}x)")
+        if res in TARGETS:
+            shares = {c: max(x["rtf"] for x in rs) / b for c, rs in runs.items()}
+            for record, target in zip((False, True), TARGETS[res], strict=True):
+                got = ", ".join(f"{p} {shares[(p, record)]:.2f}" for p in a.planners.split(","))
+                print(f"  share of the bound {'with' if record else 'without'} recording: "
+                      f"{got}; the target's: {target / ISSUE_BOUND[res]:.2f} "
+                      f"({target:g}x of {ISSUE_BOUND[res]:g}x)")
     print("\ntargets: >= 3x (320x240) and >= 1.5x (640x480) without recording; "
           ">= 2.5x and >= 1.2x with")
     if a.size_duration > 0:

@@ -425,6 +425,9 @@ class PlannerRun:
         stream = None
         if rec is not None and world:
             stream = R.CameraStream(rec, self.args.record_hz, self.args.max_points)
+        # Set-up, like the scene build: the camera's GL context and renderer (~0.1 s) are made
+        # on first use, which would otherwise land inside the timed loop's first frame.
+        _ = self.sim.camera
         t0 = time.perf_counter()
         n_vis = 0
         while self.sim.time_s < self.duration - 1e-9:
