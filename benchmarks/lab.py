@@ -1,7 +1,7 @@
 """Real-time factor of the lab experiment and the size of its default recording (issue 6).
 
     python benchmarks/lab.py [--resolutions 320x240,640x480] [--planners static,paper]
-                             [--repeat 3] [--size-duration 20]
+                             [--repeat 3] [--size-duration 20] [--detail]
 
 Runs on one core (the process pins itself to CPU 0 where the OS allows it). For each resolution
 and planner it runs the lab experiment's loop (physics, 30 Hz depth with the Xtion noise,
@@ -18,9 +18,11 @@ In the same rounds it times what the issue gives as the bound: render plus physi
 else), "near 3x and 9x" at 640x480 and 320x240 on the machine the targets were set on. It
 prints each lab factor as a share of that bound beside the targets' share (3/9 and 1.5/3):
 this machine's speed moved by a third between days, and the share tells the code's cost from
-the machine's. Then it runs
-`regassist lab --duration S` with the default options (640x480, static and paper) and prints
-the size of the recording.
+the machine's. With ``--detail`` it also times the parts of the stages where the loop calls
+them (GL render, noise, the tracker's crop, ICP and verification, global registration,
+physics, the truth metrics) and prints them for each planner's best run without recording.
+Then it runs `regassist lab --duration S` with the default options (640x480, static and
+paper) and prints the size of the recording.
 
 All numbers come from this one run: the machine is shared, so compare ratios measured together
 rather than absolute figures across runs.
@@ -56,6 +58,24 @@ TARGETS = {"320x240": (3.0, 2.5), "640x480": (1.5, 1.2)}
 
 STAGES = ("render+noise", "tracking", "cone watch", "control", "truth metrics", "recording")
 
+# --detail: what the stages are made of, timed where the loop calls them (nested in the stages
+# above; indented labels are parts of the label above them): (module, class or None,
+# attribute, label).
+DETAIL = (
+    ("sim.camera", "_DepthRenderer", "render", "GL render + read-back (incl. the 10 Hz bone-only)"),
+    ("sim.depth", "NoiseModel", "apply", "Xtion noise"),
+    ("perception.tracking", "Tracker", "_crop", "tracking crop"),
+    ("perception.tracking", None, "refine", "tracking ICP"),
+    ("perception.tracking", None, "verify", "tracking verification"),
+    ("perception.registration", None, "scene_distances", "  scene distances (all verifications)"),
+    ("perception.registration", None, "depth_agreement", "  free-space test (all verifications)"),
+    ("perception.registration", None, "tre_sigma", "  predicted TRE (all verifications)"),
+    ("perception.tracking", None, "register", "global registration (start-up, re-acquiring)"),
+    ("sim.simulation", "Simulation", "step", "physics step (100 Hz)"),
+    ("scenarios.lab", "PlannerRun", "measure", "per-tick truth metrics (100 Hz)"),
+    ("sim.truth", "GroundTruth", "visible_bone_fraction", "visible fraction (10 Hz)"),
+)
+
 
 class _Timed:
     """Wraps one bound method and adds its wall time to a stage's total."""
@@ -82,9 +102,44 @@ def _instrument(run: lab.PlannerRun, totals: dict) -> None:
                                              run.truth.visible_bone_fraction)
 
 
-def one_run(args: argparse.Namespace, planner: str, X, record_dir: Path | None) -> dict:
-    run = lab.PlannerRun(args, planner, X)
+@contextlib.contextmanager
+def _detail_timers(totals: dict):
+    """Time every DETAIL callable into ``totals`` while inside; put the originals back after."""
+    import importlib
+
+    saved = []
+    for module, cls, attr, label in DETAIL:
+        owner = importlib.import_module(module)
+        if cls is not None:
+            owner = getattr(owner, cls)
+        fn = getattr(owner, attr)
+        saved.append((owner, attr, fn))
+        totals.setdefault(label, 0.0)
+
+        def timed(*a, _fn=fn, _label=label, **kw):
+            t0 = time.perf_counter()
+            try:
+                return _fn(*a, **kw)
+            finally:
+                totals[_label] += time.perf_counter() - t0
+        setattr(owner, attr, timed)
+    try:
+        yield
+    finally:
+        for owner, attr, fn in saved:
+            setattr(owner, attr, fn)
+
+
+def one_run(args: argparse.Namespace, planner: str, X, record_dir: Path | None,
+            detail: bool = False) -> dict:
     totals = dict.fromkeys(STAGES, 0.0)
+    with _detail_timers(totals) if detail else contextlib.nullcontext():
+        out = _one_run(args, planner, X, record_dir, totals)
+    return out
+
+
+def _one_run(args, planner: str, X, record_dir: Path | None, totals: dict) -> dict:
+    run = lab.PlannerRun(args, planner, X)
     _instrument(run, totals)
     rec = None
     if record_dir is not None:
@@ -118,6 +173,10 @@ def main() -> None:
                    help="runs of each set-up, round-robin; the best is reported with all RTFs")
     p.add_argument("--size-duration", type=float, default=20.0,
                    help="simulated seconds of the recording-size run (0: skip it)")
+    p.add_argument("--detail", action="store_true",
+                   help="also time the parts of each stage where the loop calls them (ICP, "
+                        "verification, noise, physics, ...) and print them for the best run "
+                        "without recording; the timers add their own small cost")
     a = p.parse_args()
     if a.repeat < 1:
         p.error(f"--repeat {a.repeat} must be >= 1")
@@ -138,7 +197,7 @@ def main() -> None:
         for _ in range(a.repeat):  # round-robin, so a noisy spell hits every set-up alike
             for planner, record in configs:
                 runs[(planner, record)].append(one_run(args, planner, X,
-                                                       tmp if record else None))
+                                                       tmp if record else None, a.detail))
             sim_s = max(r["sim_s"] for rs in runs.values() for r in rs)
             bound.append(render_physics_run(args.resolution, sim_s, render=True, noise=False,
                                             do_backproject=False, record=False)["rtf"])
@@ -149,6 +208,15 @@ def main() -> None:
             print(f"  {planner:8s} {'yes' if record else 'no':9s} {r['rtf']:6.2f}x  " +
                   " ".join(f"{1e3 * r['stages'][s] / n:13.2f}" for s in STAGES) +
                   (f"  (runs: {every})" if len(rs) > 1 else ""))
+        if a.detail:
+            best = {p: max(runs[(p, False)], key=lambda x: x["rtf"])
+                    for p in a.planners.split(",")}
+            print(f"  {'parts, best run without recording':50s} " +
+                  " ".join(f"{p:>8s}" for p in best) + "  (ms per depth frame)")
+            for *_, label in DETAIL:
+                print(f"    {label:48s} " + " ".join(
+                    f"{1e3 * r['stages'][label] / max(r['frames'], 1):8.2f}"
+                    for r in best.values()))
         b = max(bound)
         print(f"  render + physics alone (the bound): {b:.2f}x (runs: "
               f"{', '.join(f'{x:.2f}' for x in bound)}; the issue's machine: near "
