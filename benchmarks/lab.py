@@ -77,28 +77,29 @@ DETAIL = (
 )
 
 
-class _Timed:
-    """Wraps one bound method and adds its wall time to a stage's total."""
+def _timed(totals: dict, stage: str, fn):
+    """``fn`` wrapped to add its wall time to ``totals[stage]``; the original is ``.fn``. A plain
+    function, so it also works as a method when set on a class."""
 
-    def __init__(self, totals: dict, stage: str, fn) -> None:
-        self.totals, self.stage, self.fn = totals, stage, fn
-
-    def __call__(self, *a, **kw):
+    def timed(*a, **kw):
         t0 = time.perf_counter()
         try:
-            return self.fn(*a, **kw)
+            return fn(*a, **kw)
         finally:
-            self.totals[self.stage] += time.perf_counter() - t0
+            totals[stage] += time.perf_counter() - t0
+
+    timed.fn = fn
+    return timed
 
 
 def _instrument(run: lab.PlannerRun, totals: dict) -> None:
     cam = run.sim.camera
-    cam.render = _Timed(totals, "render+noise", cam.render)
-    run.tracker.update = _Timed(totals, "tracking", run.tracker.update)
-    run.cone.update = _Timed(totals, "cone watch", run.cone.update)
-    run.control = _Timed(totals, "control", run.control)
-    run.measure = _Timed(totals, "truth metrics", run.measure)
-    run.truth.visible_bone_fraction = _Timed(totals, "truth metrics",
+    cam.render = _timed(totals, "render+noise", cam.render)
+    run.tracker.update = _timed(totals, "tracking", run.tracker.update)
+    run.cone.update = _timed(totals, "cone watch", run.cone.update)
+    run.control = _timed(totals, "control", run.control)
+    run.measure = _timed(totals, "truth metrics", run.measure)
+    run.truth.visible_bone_fraction = _timed(totals, "truth metrics",
                                              run.truth.visible_bone_fraction)
 
 
@@ -112,17 +113,9 @@ def _detail_timers(totals: dict):
         owner = importlib.import_module(module)
         if cls is not None:
             owner = getattr(owner, cls)
-        fn = getattr(owner, attr)
-        saved.append((owner, attr, fn))
+        saved.append((owner, attr, getattr(owner, attr)))
         totals.setdefault(label, 0.0)
-
-        def timed(*a, _fn=fn, _label=label, **kw):
-            t0 = time.perf_counter()
-            try:
-                return _fn(*a, **kw)
-            finally:
-                totals[_label] += time.perf_counter() - t0
-        setattr(owner, attr, timed)
+        setattr(owner, attr, _timed(totals, label, getattr(owner, attr)))
     try:
         yield
     finally:
@@ -146,7 +139,7 @@ def _one_run(args, planner: str, X, record_dir: Path | None, totals: dict) -> di
         rec = Recorder("bench_lab", save_path=record_dir / f"{planner}.rrd")
         run.log_static(rec)
         for name in ("_record_plots", "_record_world"):
-            setattr(lab, name, _Timed(totals, "recording", getattr(lab, name)))
+            setattr(lab, name, _timed(totals, "recording", getattr(lab, name)))
     try:
         wall = run.run(rec, f"{planner}/", world=True)
     finally:
