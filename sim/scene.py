@@ -41,6 +41,7 @@ PHANTOM_PARTS = {"femur": PHANTOM_DIR / "femur.stl", "tibia": PHANTOM_DIR / "tib
 LAB_SEED_DEG = (0.0, 20.0, 0.0, 40.0, 0.0, 90.0, 0.0)
 # iiwa on a 0.98 m cart; the table top (0.78 m high) is then 0.20 m below the iiwa base.
 FLOOR_Z_M = -0.98
+FLOOR_HALF_THICKNESS_M = 0.005  # the floor box's half height; its top face is at floor_z
 
 
 @dataclass(frozen=True)
@@ -251,8 +252,13 @@ def compose(cfg: SceneConfig) -> tuple[mjcf.RootElement, TriMesh, np.ndarray, np
     wb = root.worldbody
     wb.add("light", name="top", pos=[0.6, 0, 2.5], dir=[0, 0, -1], directional=True,
            castshadow=False)
-    wb.add("geom", name="floor", type="plane", size=[3, 3, 0.1], pos=[0, 0, floor_z],
-           material="floor", contype=1, conaffinity=1)
+    # The floor is a thin box, not a plane: half of a depth frame's pixels are floor, and under
+    # Mesa's software rasterizer a plane there cost 0.61 ms of a ~3.2 ms 320x240 render with a
+    # 0.1 m grid (0.28-0.32 ms with 0.5-1 m), a box 0.09 ms (measured, hidden against shown).
+    # Nothing rests on it (both arms stand on carts), so its collision shape does not matter.
+    wb.add("geom", name="floor", type="box", size=[3, 3, FLOOR_HALF_THICKNESS_M],
+           pos=[0, 0, floor_z - FLOOR_HALF_THICKNESS_M], material="floor", contype=1,
+           conaffinity=1)
     # Cart the iiwa stands on (its top is the iiwa base, z = 0).
     wb.add("geom", name="iiwa_cart", type="box", size=[0.2, 0.2, -floor_z / 2],
            pos=[-0.05, 0, floor_z / 2], rgba=[0.55, 0.57, 0.6, 1], contype=1, conaffinity=1)
