@@ -45,6 +45,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from _pin import pin_to_cpu0  # noqa: E402
+from realtime import SETUPS as REALTIME_SETUPS  # noqa: E402
 from realtime import run as render_physics_run  # noqa: E402
 
 import sim  # noqa: E402,F401  (selects the GL backend first)
@@ -54,7 +55,8 @@ from scenarios.recording import Recorder  # noqa: E402
 # The issue's "render plus physics alone bound it near 3x and 9x", and the targets without and
 # with recording: the share of the bound each target asks for is the ratio of the two.
 ISSUE_BOUND = {"320x240": 9.0, "640x480": 3.0}
-TARGETS = {"320x240": (3.0, 2.5), "640x480": (1.5, 1.2)}
+TARGETS = {"320x240": (3.0, 2.5), "640x480": (1.5, 1.2)}  # (without, with recording)
+BOUND_SETUP = REALTIME_SETUPS["+ depth render (clean)"]  # render plus physics alone
 
 STAGES = ("render+noise", "tracking", "cone watch", "control", "truth metrics", "recording")
 
@@ -78,8 +80,8 @@ DETAIL = (
 
 
 def _timed(totals: dict, stage: str, fn):
-    """``fn`` wrapped to add its wall time to ``totals[stage]``; the original is ``.fn``. A plain
-    function, so it also works as a method when set on a class."""
+    """``fn`` wrapped to add its wall time to ``totals[stage]``. A plain function, so it also
+    works as a method when set on a class."""
 
     def timed(*a, **kw):
         t0 = time.perf_counter()
@@ -88,7 +90,6 @@ def _timed(totals: dict, stage: str, fn):
         finally:
             totals[stage] += time.perf_counter() - t0
 
-    timed.fn = fn
     return timed
 
 
@@ -103,32 +104,39 @@ def _instrument(run: lab.PlannerRun, totals: dict) -> None:
                                              run.truth.visible_bone_fraction)
 
 
-@contextlib.contextmanager
-def _detail_timers(totals: dict):
-    """Time every DETAIL callable into ``totals`` while inside; put the originals back after."""
+def _detail_patches() -> list[tuple[object, str, str]]:
+    """DETAIL as (owner, attribute, label)."""
     import importlib
 
-    saved = []
+    out = []
     for module, cls, attr, label in DETAIL:
         owner = importlib.import_module(module)
-        if cls is not None:
-            owner = getattr(owner, cls)
-        saved.append((owner, attr, getattr(owner, attr)))
-        totals.setdefault(label, 0.0)
-        setattr(owner, attr, _timed(totals, label, getattr(owner, attr)))
+        out.append((getattr(owner, cls) if cls is not None else owner, attr, label))
+    return out
+
+
+@contextlib.contextmanager
+def _timing(totals: dict, patches: list[tuple[object, str, str]]):
+    """Inside, each ``owner.attr`` adds its wall time to ``totals[label]``; the originals are
+    back afterwards, whatever happened (also if a patch itself failed)."""
+    saved = []
     try:
+        for owner, attr, label in patches:
+            totals.setdefault(label, 0.0)
+            fn = getattr(owner, attr)
+            setattr(owner, attr, _timed(totals, label, fn))
+            saved.append((owner, attr, fn))
         yield
     finally:
-        for owner, attr, fn in saved:
+        for owner, attr, fn in reversed(saved):
             setattr(owner, attr, fn)
 
 
 def one_run(args: argparse.Namespace, planner: str, X, record_dir: Path | None,
             detail: bool = False) -> dict:
     totals = dict.fromkeys(STAGES, 0.0)
-    with _detail_timers(totals) if detail else contextlib.nullcontext():
-        out = _one_run(args, planner, X, record_dir, totals)
-    return out
+    with _timing(totals, _detail_patches() if detail else []):
+        return _one_run(args, planner, X, record_dir, totals)
 
 
 def _one_run(args, planner: str, X, record_dir: Path | None, totals: dict) -> dict:
@@ -138,14 +146,12 @@ def _one_run(args, planner: str, X, record_dir: Path | None, totals: dict) -> di
     if record_dir is not None:
         rec = Recorder("bench_lab", save_path=record_dir / f"{planner}.rrd")
         run.log_static(rec)
-        for name in ("_record_plots", "_record_world"):
-            setattr(lab, name, _timed(totals, "recording", getattr(lab, name)))
+    recording = [(lab, name, "recording") for name in ("_record_plots", "_record_world")]
+    wall = 0.0
     try:
-        wall = run.run(rec, f"{planner}/", world=True)
+        with _timing(totals, recording if rec is not None else []):
+            wall = run.run(rec, f"{planner}/", world=True)
     finally:
-        if record_dir is not None:
-            for name in ("_record_plots", "_record_world"):
-                setattr(lab, name, getattr(lab, name).fn)
         if rec is not None:
             t0 = time.perf_counter()
             rec.close()
@@ -169,7 +175,8 @@ def main() -> None:
     p.add_argument("--detail", action="store_true",
                    help="also time the parts of each stage where the loop calls them (ICP, "
                         "verification, noise, physics, ...) and print them for the best run "
-                        "without recording; the timers add their own small cost")
+                        "without recording; every factor printed then includes the timers' "
+                        "own small cost")
     a = p.parse_args()
     if a.repeat < 1:
         p.error(f"--repeat {a.repeat} must be >= 1")
@@ -192,8 +199,7 @@ def main() -> None:
                 runs[(planner, record)].append(one_run(args, planner, X,
                                                        tmp if record else None, a.detail))
             sim_s = max(r["sim_s"] for rs in runs.values() for r in rs)
-            bound.append(render_physics_run(args.resolution, sim_s, render=True, noise=False,
-                                            do_backproject=False, record=False)["rtf"])
+            bound.append(render_physics_run(args.resolution, sim_s, **BOUND_SETUP)["rtf"])
         for (planner, record), rs in runs.items():
             r = max(rs, key=lambda x: x["rtf"])  # the best run, and its stages
             n = max(r["frames"], 1)
@@ -221,8 +227,8 @@ def main() -> None:
                 print(f"  share of the bound {'with' if record else 'without'} recording: "
                       f"{got}; the target's: {target / ISSUE_BOUND[res]:.2f} "
                       f"({target:g}x of {ISSUE_BOUND[res]:g}x)")
-    print("\ntargets: >= 3x (320x240) and >= 1.5x (640x480) without recording; "
-          ">= 2.5x and >= 1.2x with")
+    print("\ntargets: " + "; ".join(f">= {a:g}x ({r}) without recording, >= {b:g}x with"
+                                   for r, (a, b) in TARGETS.items()))
     if a.size_duration > 0:
         from scenarios.cli import main as cli
 
