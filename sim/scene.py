@@ -253,8 +253,9 @@ def compose(cfg: SceneConfig) -> tuple[mjcf.RootElement, TriMesh, np.ndarray, np
     wb.add("light", name="top", pos=[0.6, 0, 2.5], dir=[0, 0, -1], directional=True,
            castshadow=False)
     # The floor is a thin box, not a plane: half of a depth frame's pixels are floor, and under
-    # Mesa's software rasterizer a plane there cost 0.61 ms of a ~3.2 ms 320x240 render with a
-    # 0.1 m grid (0.28-0.32 ms with 0.5-1 m), a box 0.09 ms (measured, hidden against shown).
+    # Mesa's software rasterizer a plane there cost 0.61 ms of a 3.1-3.4 ms 320x240 render with
+    # a 0.1 m grid (0.28-0.32 ms with 0.5-1 m), a box 0.09 ms (hidden against shown). The two
+    # scenes rendered in turn: 3.77 -> 3.44 ms at 320x240, 6.65 -> 6.09 ms at 640x480.
     # Nothing rests on it (both arms stand on carts), so its collision shape does not matter.
     wb.add("geom", name="floor", type="box", size=[3, 3, FLOOR_HALF_THICKNESS_M],
            pos=[0, 0, floor_z - FLOOR_HALF_THICKNESS_M], material="floor", contype=1,
