@@ -146,10 +146,11 @@ def _one_run(args, planner: str, X, record_dir: Path | None, totals: dict) -> di
     if record_dir is not None:
         rec = Recorder("bench_lab", save_path=record_dir / f"{planner}.rrd")
         run.log_static(rec)
-    recording = [(lab, name, "recording") for name in ("_record_plots", "_record_world")]
+    recording = [] if rec is None else [(lab, name, "recording")
+                                         for name in ("_record_plots", "_record_world")]
     wall = 0.0
     try:
-        with _timing(totals, recording if rec is not None else []):
+        with _timing(totals, recording):
             wall = run.run(rec, f"{planner}/", world=True)
     finally:
         if rec is not None:
@@ -200,35 +201,34 @@ def main() -> None:
                                                        tmp if record else None, a.detail))
             sim_s = max(r["sim_s"] for rs in runs.values() for r in rs)
             bound.append(render_physics_run(args.resolution, sim_s, **BOUND_SETUP)["rtf"])
+        best = {c: max(rs, key=lambda x: x["rtf"]) for c, rs in runs.items()}  # and its stages
         for (planner, record), rs in runs.items():
-            r = max(rs, key=lambda x: x["rtf"])  # the best run, and its stages
+            r = best[(planner, record)]
             n = max(r["frames"], 1)
             every = ", ".join(f"{x['rtf']:.2f}" for x in rs)
             print(f"  {planner:8s} {'yes' if record else 'no':9s} {r['rtf']:6.2f}x  " +
                   " ".join(f"{1e3 * r['stages'][s] / n:13.2f}" for s in STAGES) +
                   (f"  (runs: {every})" if len(rs) > 1 else ""))
+        planners = a.planners.split(",")
         if a.detail:
-            best = {p: max(runs[(p, False)], key=lambda x: x["rtf"])
-                    for p in a.planners.split(",")}
             print(f"  {'parts, best run without recording':50s} " +
-                  " ".join(f"{p:>8s}" for p in best) + "  (ms per depth frame)")
+                  " ".join(f"{p:>8s}" for p in planners) + "  (ms per depth frame)")
+            plain = [best[(p, False)] for p in planners]
             for *_, label in DETAIL:
                 print(f"    {label:48s} " + " ".join(
-                    f"{1e3 * r['stages'][label] / max(r['frames'], 1):8.2f}"
-                    for r in best.values()))
+                    f"{1e3 * r['stages'][label] / max(r['frames'], 1):8.2f}" for r in plain))
         b = max(bound)
         print(f"  render + physics alone (the bound): {b:.2f}x (runs: "
               f"{', '.join(f'{x:.2f}' for x in bound)}; the issue's machine: near "
               f"{ISSUE_BOUND.get(res, float('nan')):g}x)")
         if res in TARGETS:
-            shares = {c: max(x["rtf"] for x in rs) / b for c, rs in runs.items()}
             for record, target in zip((False, True), TARGETS[res], strict=True):
-                got = ", ".join(f"{p} {shares[(p, record)]:.2f}" for p in a.planners.split(","))
+                got = ", ".join(f"{p} {best[(p, record)]['rtf'] / b:.2f}" for p in planners)
                 print(f"  share of the bound {'with' if record else 'without'} recording: "
                       f"{got}; the target's: {target / ISSUE_BOUND[res]:.2f} "
                       f"({target:g}x of {ISSUE_BOUND[res]:g}x)")
-    print("\ntargets: " + "; ".join(f">= {a:g}x ({r}) without recording, >= {b:g}x with"
-                                   for r, (a, b) in TARGETS.items()))
+    print("\ntargets: " + "; ".join(f">= {plain:g}x ({r}) without recording, >= {rec:g}x with"
+                                   for r, (plain, rec) in TARGETS.items()))
     if a.size_duration > 0:
         from scenarios.cli import main as cli
 
