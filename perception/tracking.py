@@ -81,6 +81,12 @@ class TrackingConfig:
       0.76 / 1.08 / 2.03 mm at 320×240. With 1.2 mm one frame in 150 at 60 % hidden was
       reported valid at 3.4 mm TRE (slow drift along the direction the visible part leaves
       free); at 0.9 mm 60 % hidden mostly reports loss, as the issue allows.
+    - ``max_facing_deg`` 120°: ICP matches the scene against the model samples whose normal is
+      within this angle of the direction to the camera at the predicted pose, not the whole
+      model. A surface the camera sees faces it by less than 75° (steeper reads invalid, see
+      sim.depth.XtionNoise), the prediction is off by at most the 10° jump limit, and the
+      other 35° cover the rim. Open3D builds its KD-tree over the target on every call, so
+      this halves that build (~0.5 ms a frame, docs/performance.md); 180° matches them all.
     - ``velocity_gain`` 1: the constant-velocity prediction (0.5 and 0 gave the same TRE on the
       issue's 5 mm / 2° motions).
     - ``local_reacquire`` on: a local attempt costs one tracking step (~3-5 ms) against
@@ -104,6 +110,7 @@ class TrackingConfig:
     min_correspondences: int = 60
     max_tre_sigma_m: float = 0.0009
     max_points: int = 1200
+    max_facing_deg: float = 120.0
     reacquire_every: int = 1
     local_reacquire: bool = True
     hidden_reacquire_every: int = 10
@@ -119,6 +126,8 @@ class TrackingConfig:
                      "hidden_reacquire_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"tracking {name} must be >= 1, got {getattr(self, name)}")
+        if not (math.isfinite(self.max_facing_deg) and 0.0 < self.max_facing_deg <= 180.0):
+            raise ValueError(f"tracking max_facing_deg {self.max_facing_deg} must be in (0, 180]")
 
 
 @dataclass(frozen=True, eq=False)
@@ -184,6 +193,9 @@ class Tracker:
         self._T_wb_held: np.ndarray | None = None  # last tracked pose while lost, world
         self._lost_frames = 0
         self._target = model_down(model, self.cfg.model_voxel_m)
+        self._target_points = np.asarray(self._target.points).copy()  # bone frame [m]
+        self._target_normals = np.asarray(self._target.normals).copy()
+        self._facing_cos = math.cos(math.radians(self.cfg.max_facing_deg))
         self._corners = model.box_corners_m(self.cfg.crop_margin_m)
         self._lo = model.vertices_m.min(axis=0) - self.cfg.crop_margin_m
         self._hi = model.vertices_m.max(axis=0) + self.cfg.crop_margin_m
@@ -250,8 +262,9 @@ class Tracker:
         if len(cloud.points) > self.cfg.max_points:  # a big bone: coarser, same time budget
             scale = math.sqrt(len(cloud.points) / self.cfg.max_points)
             cloud = as_cloud(pts).voxel_down_sample(self.cfg.voxel_m * scale)
-        T_bc = refine(cloud, self._target, inv_T(T_cb_pred), self.cfg.max_distance_m,
-                      self.cfg.icp, self.cfg.max_iterations)
+        T_bc_pred = inv_T(T_cb_pred)
+        T_bc = refine(cloud, self._facing_target(T_bc_pred[:3, 3]), T_bc_pred,
+                      self.cfg.max_distance_m, self.cfg.icp, self.cfg.max_iterations)
         T_cb = inv_T(T_bc)
         jump_m, jump_deg = pose_error(T_cb, T_cb_pred)
         ver = verify(T_cb, cloud, self.model, depth_m, k, None, self._ver_cfg)
@@ -261,6 +274,17 @@ class Tracker:
         if not ver.passed:
             return _Step(None, ver.reason, len(pts), ver, ver.undetermined)
         return _Step(T_cb, "", len(pts), ver, False)
+
+    def _facing_target(self, camera_bone_m: np.ndarray):
+        """The ICP target: the model samples whose normal lies within ``max_facing_deg`` of
+        the direction to the camera (``camera_bone_m``, its centre in the bone frame [m])."""
+        if self.cfg.max_facing_deg >= 180.0:
+            return self._target
+        p, n = self._target_points, self._target_normals
+        to_cam = camera_bone_m - p
+        keep = (np.einsum("ij,ij->i", n, to_cam)
+                > self._facing_cos * np.sqrt(np.einsum("ij,ij->i", to_cam, to_cam)))
+        return as_cloud(p[keep], n[keep])
 
     def _crop(self, depth_m, k, T_cb_pred: np.ndarray, T_wc: np.ndarray) -> np.ndarray:
         corners = self._corners @ T_cb_pred[:3, :3].T + T_cb_pred[:3, 3]

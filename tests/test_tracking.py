@@ -78,6 +78,31 @@ def test_follows_a_bone_moving_5mm_and_2deg_per_frame(lab):
     assert np.median(tre) < 5e-4
 
 
+def test_icp_matches_against_the_camera_facing_samples_with_the_same_result(lab):
+    facing = Tracker(lab.model, lab.roi, lab.table)
+    every = Tracker(lab.model, lab.roi, lab.table, TrackingConfig(max_facing_deg=180.0))
+    def both():  # the same frame for both
+        f = lab.sim.camera.render(lab.sim.data)
+        return [t.update(f.depth_m, f.intrinsics, lab.truth.T_world_cam) for t in (facing, every)]
+
+    lab.placer.place(0, 0, 0, 0, 0)
+    assert all(r.tracking for r in both())
+    # the target at the tracked pose: only samples facing the camera within 120 deg
+    T_bc = inv_T(inv_T(lab.truth.T_world_cam) @ facing._T_wb)
+    target = facing._facing_target(T_bc[:3, 3])
+    p, n = np.asarray(target.points), np.asarray(target.normals)
+    to_cam = T_bc[:3, 3] - p
+    cos = np.einsum("ij,ij->i", n, to_cam) / np.linalg.norm(to_cam, axis=1)
+    assert cos.min() > math.cos(math.radians(120.0))
+    assert len(p) < 0.75 * len(every._target.points)  # 70 % here, 71 % in the lab
+    assert every._facing_target(T_bc[:3, 3]) is every._target
+    for i in range(1, 8):
+        lab.placer.place(0.005 * i, 0.0, 2.0 * i, 0, 0)
+        a, b = both()
+        assert a.tracking and b.tracking
+        assert tre_m(lab.model.vertices_m, a.T_cam_bone, b.T_cam_bone) < 5e-5  # 0.05 mm
+
+
 def test_reports_loss_when_hidden_and_reacquires(lab):
     trk = Tracker(lab.model, lab.roi, lab.table)
     lab.placer.place(0.01, 0.0, 30, 0, 0)
@@ -176,3 +201,7 @@ def test_result_invariants_and_config_validation():
         TrackingConfig(reacquire_every=0)
     with pytest.raises(ValueError, match=r"^tracking hidden_reacquire_every must be >= 1, got 0$"):
         TrackingConfig(hidden_reacquire_every=0)
+    for bad in (0.0, 181.0, math.nan):
+        with pytest.raises(ValueError, match=rf"^tracking max_facing_deg {bad} must be in "
+                                             r"\(0, 180\]$"):
+            TrackingConfig(max_facing_deg=bad)
