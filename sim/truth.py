@@ -104,6 +104,7 @@ class GroundTruth:
         self._geom_body_name = names
         self._geom_root = np.array([labels[r] for r in roots], dtype=int)
         self._geom_robot = np.array([r in ("iiwa14", "lwr4") for r in roots])
+        self._alone: tuple[tuple, np.ndarray] | None = None  # (pose key, bone-only depth)
 
     @property
     def T_world_bone(self) -> np.ndarray:
@@ -218,13 +219,25 @@ class GroundTruth:
         cam = self._sim.camera
         d = self._sim.data
         scene = cam.clean_depth_now(d)
-        alone = cam.render_clean(d, only_geoms=self.bone_geom_ids())
+        alone = self._bone_alone_depth(cam, d)
         bone_px = alone > 0
         n_alone = np.count_nonzero(bone_px)
         if n_alone == 0:
             return 0.0
         seen = np.count_nonzero(np.abs(scene[bone_px] - alone[bone_px]) <= 1e-4)
         return seen / n_alone
+
+    def _bone_alone_depth(self, cam, d) -> np.ndarray:
+        """The bone-only clean depth render, reused while the camera and the bone's geoms are
+        exactly where they were at the last one (it would render the same image: a static
+        camera re-rendered it on every call, 1.2-1.5 ms each at 320x240)."""
+        ids = self.bone_geom_ids()
+        key = (id(cam), np.concatenate([d.cam_xpos[self._cam], d.cam_xmat[self._cam],
+                                        d.geom_xpos[ids].ravel(),
+                                        d.geom_xmat[ids].ravel()]).tobytes())
+        if self._alone is None or self._alone[0] != key:
+            self._alone = (key, cam.render_clean(d, only_geoms=ids))
+        return self._alone[1]
 
     def bone_geom_ids(self) -> np.ndarray:
         m = self._sim.model

@@ -348,6 +348,38 @@ def test_ground_truth_bone_can_move(lab):
     assert np.allclose(truth.T_world_bone, T)
 
 
+def test_visible_bone_fraction_renders_the_bone_alone_again_only_after_a_move(lab):
+    sim = Simulation(lab, SimConfig(resolution=(320, 240)))
+    truth = GroundTruth(sim)
+    cam = sim.camera
+    render = cam.render_clean
+    alone_renders = []
+
+    def counted(data, only_geoms=None):
+        alone_renders.append(only_geoms is not None)
+        return render(data, only_geoms)
+
+    cam.render_clean = counted
+    first = truth.visible_bone_fraction()
+    assert truth.visible_bone_fraction() == first
+    assert sum(alone_renders) == 1  # nothing moved: the bone-only image is reused
+    T = truth.T_world_bone.copy()
+    T[:3, 3] += [0.02, 0.0, 0.0]
+    truth.set_bone_pose(T)  # the bone moves
+    moved = truth.visible_bone_fraction()
+    assert sum(alone_renders) == 2
+    sim.data.qpos[sim.arms["iiwa"].qpos_adr[0]] += 0.01  # the camera moves
+    mujoco.mj_forward(sim.model, sim.data)  # cam_xpos is set there, not in mj_kinematics
+    truth.visible_bone_fraction()
+    assert sum(alone_renders) == 3
+    # the reused image is the one a fresh render gives
+    cam.render_clean = render
+    truth.set_bone_pose(T)
+    assert GroundTruth(sim).visible_bone_fraction() == truth.visible_bone_fraction()
+    assert moved == pytest.approx(1.0)
+    sim.close()
+
+
 def test_visible_bone_fraction_drops_when_the_obstacle_covers_the_bone(lab):
     sim = Simulation(lab, SimConfig(resolution=(320, 240)))
     truth = GroundTruth(sim)
