@@ -4,6 +4,8 @@ summary printed by ``--json``."""
 from __future__ import annotations
 
 import argparse
+import contextlib
+import gc
 import json
 import math
 import sys
@@ -17,6 +19,27 @@ from sim.scene import BoneConfig, SceneConfig
 from sim.simulation import SimConfig, TorqueSensorConfig
 
 DEFAULT_OUT_DIR = Path("out")
+
+
+@contextlib.contextmanager
+def set_up_objects_frozen():
+    """Inside, the garbage collector leaves the objects that exist on entry alone.
+
+    A simulation loop creates few reference cycles, but every full collection walks all
+    tracked objects: after a scene build (dm_control's MJCF tree, the compiled model's
+    bindings, Open3D) that is ~150,000, and the collections a 5.6 s lab run triggers took
+    0.08 s of its loop (measured with ``gc.callbacks``, docs/performance.md). ``gc.freeze``
+    moves them out of the collector's sight; they are handed back on exit, also after an error.
+    Objects someone else froze before stay frozen (``gc`` cannot tell them apart).
+    """
+    if gc.get_freeze_count():  # frozen by the caller: theirs to unfreeze
+        yield
+        return
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 class UsageError(ValueError):

@@ -428,6 +428,11 @@ class PlannerRun:
         # Set-up, like the scene build: the camera's GL context and renderer (~0.1 s) are made
         # on first use, which would otherwise land inside the timed loop's first frame.
         _ = self.sim.camera
+        with common.set_up_objects_frozen():
+            return self._loop(rec, prefix, stream)
+
+    def _loop(self, rec, prefix: str, stream) -> float:
+        """The timed loop of :meth:`run`; returns its wall time [s]."""
         t0 = time.perf_counter()
         n_vis = 0
         while self.sim.time_s < self.duration - 1e-9:

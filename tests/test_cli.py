@@ -203,3 +203,24 @@ def test_readable_summary_prints_per_run_rows_as_a_table(capsys):
         "  los_m       0.01235     0.25",
         "  latency_ms     None     None",
     ]
+
+
+def test_set_up_objects_are_frozen_inside_and_handed_back_after_an_error():
+    import gc
+
+    from scenarios.common import set_up_objects_frozen
+
+    assert gc.get_freeze_count() == 0
+    with pytest.raises(RuntimeError, match="inside"):
+        with set_up_objects_frozen():
+            assert gc.get_freeze_count() > 0
+            raise RuntimeError("inside")
+    assert gc.get_freeze_count() == 0
+    gc.freeze()  # frozen by someone else: left frozen
+    try:
+        n = gc.get_freeze_count()
+        with set_up_objects_frozen():
+            pass
+        assert gc.get_freeze_count() == n
+    finally:
+        gc.unfreeze()
