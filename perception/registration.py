@@ -57,7 +57,6 @@ from perception.scene_prep import (
     SceneError,
     TablePrior,
     prepare_scene,
-    project_points,
 )
 from perception.transforms import inv_T, skew
 
@@ -477,32 +476,51 @@ def depth_agreement(T_cam_bone: np.ndarray, model: BoneModel, depth_m: np.ndarra
     whichever is larger. Measured on noise-free renders, a correct pose gave 3.6-8 % violations
     when only the pixel itself was compared and without the incidence limit, 0.0 % with both.
     """
-    down = model_down(model, _check_sample_size(cfg.voxel_m))
-    pts, nrm = np.asarray(down.points), np.asarray(down.normals)
+    P, N, n_dot_p, p_sq = _check_samples(model, _check_sample_size(cfg.voxel_m))
     R, t = T_cam_bone[:3, :3], T_cam_bone[:3, 3]
-    pc = pts @ R.T + t
-    nc = nrm @ R.T
-    ray = -pc / np.linalg.norm(pc, axis=1, keepdims=True)
-    facing = np.einsum("ij,ij->i", nc, ray) > math.cos(math.radians(cfg.max_incidence_deg))
-    uv, z = project_points(pc[facing], k)
-    ok = (z > 0) & np.all(np.isfinite(uv), axis=1)
-    uv, z = uv[ok], z[ok]
-    ui, vi = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+    # Row-per-axis arrays and precomputed n·p, |p|²: with s = Rᵀt a sample is at R (p + s) in C,
+    # n_c·p_c = n·p + n·s and |p_c|² = |p|² + 2 p·s + |s|², so the facing test needs no (N, 3)
+    # temporaries and only the facing samples are transformed (3x faster than row arrays).
+    s = R.T @ t
+    dist = np.sqrt(np.maximum(p_sq + 2.0 * (s @ P) + s @ s, 0.0))
+    facing = -(n_dot_p + s @ N) > math.cos(math.radians(cfg.max_incidence_deg)) * dist
+    pc = R @ P.compress(facing, axis=1) + t[:, None]
+    z = -pc[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = k.cx + k.fx * pc[0] / z
+        v = k.cy - k.fy * pc[1] / z
+    ok = (z > 0) & np.isfinite(u) & np.isfinite(v)
+    u, v, z = u[ok], v[ok], z[ok]
+    ui, vi = np.floor(u).astype(int), np.floor(v).astype(int)
     inside = (ui >= 1) & (ui < k.width - 1) & (vi >= 1) & (vi < k.height - 1)
-    ui, vi, z = ui[inside], vi[inside], z[inside]
     depth = np.asarray(depth_m)
-    d = depth[vi, ui]
+    flat, w = depth.ravel(), depth.shape[1]
+    pix = vi[inside] * w + ui[inside]  # flat pixel index
+    z = z[inside]
+    d = flat.take(pix)
     valid = d > 0
     if not np.any(valid):
         return 1.0, 0.0
-    ui, vi, z, d = ui[valid], vi[valid], z[valid], d[valid]
-    near = np.full(len(z), np.inf)
-    for dv in (-1, 0, 1):
-        for du in (-1, 0, 1):
-            n = depth[vi + dv, ui + du]
-            near = np.minimum(near, np.where(n > 0, n, np.inf))
+    pix, z, d = pix[valid], z[valid], d[valid]
+    # the 3x3 neighbourhood of each pixel (never off the image: 1 <= u < W - 1, same for v)
+    around = flat.take(pix[None, :] + np.array([-w - 1, -w, -w + 1, -1, 0, 1, w - 1, w, w + 1])
+                       [:, None])
+    around[around <= 0] = np.inf
+    near = around.min(axis=0)
     margin = np.maximum(cfg.free_space_margin_m, 4.0 * _depth_sigma_m(d))
     return float(np.mean(z < near - margin)), float(np.mean(np.abs(z - d) <= margin))
+
+
+def _check_samples(model: BoneModel, voxel_m: float):
+    """The visibility tests' model samples as (3, N) points and normals [m], with n·p and |p|²
+    per sample (bone frame; kept in the model's cache)."""
+    key = ("check", round(voxel_m, 6))
+    if key not in model.cache:
+        down = model_down(model, voxel_m)
+        P = np.ascontiguousarray(np.asarray(down.points).T)
+        N = np.ascontiguousarray(np.asarray(down.normals).T)
+        model.cache[key] = (P, N, np.einsum("ij,ij->j", N, P), np.einsum("ij,ij->j", P, P))
+    return model.cache[key]
 
 
 def below_table(T_cam_bone: np.ndarray, model: BoneModel, plane_cam: np.ndarray | None,
