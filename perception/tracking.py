@@ -9,8 +9,10 @@ Each frame:
 2. **crop** — only the image rectangle that the predicted model box (grown by
    ``crop_margin_m``) projects to is back-projected, then the points inside that box and above
    the table plane are kept (DESIGN.md §8: never process the whole cloud every frame).
-3. **refine** — one point-to-plane ICP (Open3D) from the prediction, on the crop voxel-downsampled
-   to ``voxel_m``, against the model downsampled to ``model_voxel_m`` (exact mesh normals).
+3. **refine** — one point-to-plane ICP (:class:`perception.icp.IcpTarget`, its nearest-sample
+   grid built once per model) from the prediction, on the crop voxel-downsampled to
+   ``voxel_m``, against the camera-facing part of the model downsampled to ``model_voxel_m``
+   (exact mesh normals).
 4. **check** — the same tests as registration (local fitness, inlier RMSE, free space against
    the depth image, enough correspondences, the predicted TRE; not the visible-surface support,
    which occlusion lowers by design) plus the jump between the prediction and the result. A
@@ -35,6 +37,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from perception.icp import ICP_VARIANTS, IcpTarget
 from perception.model import BoneModel
 from perception.registration import (
     RegistrationConfig,
@@ -43,7 +46,6 @@ from perception.registration import (
     as_cloud,
     model_down,
     read_only_pose,
-    refine,
     register,
     verify,
 )
@@ -81,12 +83,12 @@ class TrackingConfig:
       0.76 / 1.08 / 2.03 mm at 320×240. With 1.2 mm one frame in 150 at 60 % hidden was
       reported valid at 3.4 mm TRE (slow drift along the direction the visible part leaves
       free); at 0.9 mm 60 % hidden mostly reports loss, as the issue allows.
-    - ``max_facing_deg`` 120°: ICP matches the scene against the model samples whose normal is
-      within this angle of the direction to the camera at the predicted pose, not the whole
-      model. A surface the camera sees faces it by less than 75° (steeper reads invalid, see
+    - ``max_facing_deg`` 120°: ICP matches the scene only to model samples whose normal is
+      within this angle of the direction to the camera at the predicted pose (a scene point
+      whose nearest sample faces away has no correspondence), not to the back of the bone. A
+      surface the camera sees faces it by less than 75° (steeper reads invalid, see
       sim.depth.XtionNoise), the prediction is off by at most the 10° jump limit, and the
-      other 35° cover the rim. Open3D builds its KD-tree over the target on every call, so
-      this halves that build (~0.5 ms a frame, docs/performance.md); 180° matches them all.
+      other 35° cover the rim; 180° matches them all.
     - ``velocity_gain`` 1: the constant-velocity prediction (0.5 and 0 gave the same TRE on the
       issue's 5 mm / 2° motions).
     - ``local_reacquire`` on: a local attempt costs one tracking step (~3-5 ms) against
@@ -126,6 +128,9 @@ class TrackingConfig:
                      "hidden_reacquire_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"tracking {name} must be >= 1, got {getattr(self, name)}")
+        if self.icp not in ICP_VARIANTS:
+            raise ValueError(f"unknown tracking ICP variant '{self.icp}'; allowed: "
+                             f"{', '.join(ICP_VARIANTS)}")
         if not (math.isfinite(self.max_facing_deg) and 0.0 < self.max_facing_deg <= 180.0):
             raise ValueError(f"tracking max_facing_deg {self.max_facing_deg} must be in (0, 180]")
 
@@ -192,9 +197,9 @@ class Tracker:
         self._T_wb_prev: np.ndarray | None = None
         self._T_wb_held: np.ndarray | None = None  # last tracked pose while lost, world
         self._lost_frames = 0
-        self._target = model_down(model, self.cfg.model_voxel_m)
-        self._target_points = np.asarray(self._target.points).copy()  # bone frame [m]
-        self._target_normals = np.asarray(self._target.normals).copy()
+        self._icp = _icp_target(model, self.cfg.model_voxel_m, self.cfg.max_distance_m)
+        self._target_points = self._icp.points_m  # bone frame [m]
+        self._target_normals = self._icp.normals
         self._target_np = np.einsum("ij,ij->i", self._target_normals, self._target_points)
         self._target_pp = np.einsum("ij,ij->i", self._target_points, self._target_points)
         self._facing_cos = math.cos(math.radians(self.cfg.max_facing_deg))
@@ -265,8 +270,9 @@ class Tracker:
             scale = math.sqrt(len(cloud.points) / self.cfg.max_points)
             cloud = as_cloud(pts).voxel_down_sample(self.cfg.voxel_m * scale)
         T_bc_pred = inv_T(T_cb_pred)
-        T_bc = refine(cloud, self._facing_target(T_bc_pred[:3, 3]), T_bc_pred,
-                      self.cfg.max_distance_m, self.cfg.icp, self.cfg.max_iterations)
+        T_bc = self._icp.align(np.asarray(cloud.points), T_bc_pred, self.cfg.icp,
+                               self.cfg.max_iterations,
+                               allowed=self._facing(T_bc_pred[:3, 3])).T_target_source
         T_cb = inv_T(T_bc)
         jump_m, jump_deg = pose_error(T_cb, T_cb_pred)
         ver = verify(T_cb, cloud, self.model, depth_m, k, None, self._ver_cfg)
@@ -277,17 +283,17 @@ class Tracker:
             return _Step(None, ver.reason, len(pts), ver, ver.undetermined)
         return _Step(T_cb, "", len(pts), ver, False)
 
-    def _facing_target(self, camera_bone_m: np.ndarray):
-        """The ICP target: the model samples whose normal lies within ``max_facing_deg`` of
-        the direction to the camera (``camera_bone_m``, its centre in the bone frame [m])."""
+    def _facing(self, camera_bone_m: np.ndarray) -> np.ndarray | None:
+        """The model samples ICP may match (None: all): those whose normal is within
+        ``max_facing_deg`` of the direction to the camera (``camera_bone_m``, its centre in the
+        bone frame [m])."""
         if self.cfg.max_facing_deg >= 180.0:
-            return self._target
+            return None
         # n·(c − p) > cos · |c − p|, with n·p and |p|² precomputed: three mat-vec products
-        # instead of (N, 3) temporaries; compress, not a boolean row index (4x faster here).
+        # instead of (N, 3) temporaries.
         p, n, c = self._target_points, self._target_normals, camera_bone_m
         dist = np.sqrt(np.maximum(c @ c - 2.0 * (p @ c) + self._target_pp, 0.0))
-        keep = n @ c - self._target_np > self._facing_cos * dist
-        return as_cloud(p.compress(keep, axis=0), n.compress(keep, axis=0))
+        return n @ c - self._target_np > self._facing_cos * dist
 
     def _crop(self, depth_m, k, T_cb_pred: np.ndarray, T_wc: np.ndarray) -> np.ndarray:
         corners = self._corners @ T_cb_pred[:3, :3].T + T_cb_pred[:3, 3]
@@ -340,3 +346,14 @@ def _replace(cfg: RegistrationConfig, **changes) -> RegistrationConfig:
     from dataclasses import replace
 
     return replace(cfg, **changes)
+
+
+def _icp_target(model: BoneModel, voxel_m: float, max_distance_m: float) -> IcpTarget:
+    """The ICP target of a model's ``voxel_m`` samples, kept in the model's cache: its grid
+    takes ~0.3-0.7 s to build (the knee phantom, 1.5 mm cells), once per process."""
+    key = ("icp", round(voxel_m, 6), round(max_distance_m, 6))
+    if key not in model.cache:
+        down = model_down(model, voxel_m)
+        model.cache[key] = IcpTarget(np.asarray(down.points), np.asarray(down.normals),
+                                     max_distance_m)
+    return model.cache[key]

@@ -89,13 +89,13 @@ def test_icp_matches_against_the_camera_facing_samples_with_the_same_result(lab)
     assert all(r.tracking for r in both())
     # the target at the tracked pose: only samples facing the camera within 120 deg
     T_bc = inv_T(inv_T(lab.truth.T_world_cam) @ facing._T_wb)
-    target = facing._facing_target(T_bc[:3, 3])
-    p, n = np.asarray(target.points), np.asarray(target.normals)
+    mask = facing._facing(T_bc[:3, 3])
+    p, n = facing._target_points, facing._target_normals
     to_cam = T_bc[:3, 3] - p
     cos = np.einsum("ij,ij->i", n, to_cam) / np.linalg.norm(to_cam, axis=1)
-    assert cos.min() > math.cos(math.radians(120.0))
-    assert len(p) < 0.75 * len(every._target.points)  # 70 % here, 71 % in the lab
-    assert every._facing_target(T_bc[:3, 3]) is every._target
+    np.testing.assert_array_equal(mask, cos > math.cos(math.radians(120.0)))
+    assert 0.5 * len(p) < mask.sum() < 0.75 * len(p)  # 70 % here, 71 % in the lab
+    assert every._facing(T_bc[:3, 3]) is None
     for i in range(1, 8):
         lab.placer.place(0.005 * i, 0.0, 2.0 * i, 0, 0)
         a, b = both()
