@@ -67,7 +67,7 @@ DETAIL = (
     ("sim.camera", "_DepthRenderer", "render", "GL render + read-back (incl. the 10 Hz bone-only)"),
     ("sim.depth", "NoiseModel", "apply", "Xtion noise"),
     ("perception.tracking", "Tracker", "_crop", "tracking crop"),
-    ("perception.tracking", None, "refine", "tracking ICP"),
+    ("perception.icp", "IcpTarget", "align", "tracking ICP"),
     ("perception.tracking", None, "verify", "tracking verification"),
     ("perception.registration", None, "scene_distances", "  scene distances (all verifications)"),
     ("perception.registration", None, "depth_agreement", "  free-space test (all verifications)"),
