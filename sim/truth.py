@@ -32,27 +32,33 @@ class GeomState:
 _AXIAL_TYPES = (int(mujoco.mjtGeom.mjGEOM_CAPSULE), int(mujoco.mjtGeom.mjGEOM_CYLINDER))
 
 
+def _xyz(v) -> list[float]:
+    return v.tolist() if isinstance(v, np.ndarray) else [float(c) for c in v]
+
+
 def segment_distance_m(p0, p1, q0, q1) -> float:
     """Shortest distance between the segments p0-p1 and q0-q1 [m] (either may be a point).
 
     Minimises |p0 + s (p1 - p0) - q0 - t (q1 - q0)| over s, t in [0, 1]: the unconstrained
     optimum if it lies in the square, and the best point of each of the square's edges (exact
-    for segments). Plain floats: the lab calls it every control tick.
+    for segments). Plain floats, written out per axis: the lab calls it every control tick.
     """
-    p0x, p0y, p0z = (float(v) for v in p0)
-    q0x, q0y, q0z = (float(v) for v in q0)
-    d1 = [float(b) - a for a, b in zip((p0x, p0y, p0z), p1, strict=True)]
-    d2 = [float(b) - a for a, b in zip((q0x, q0y, q0z), q1, strict=True)]
-    r = (p0x - q0x, p0y - q0y, p0z - q0z)
-    a = d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2]
-    e = d2[0] * d2[0] + d2[1] * d2[1] + d2[2] * d2[2]
-    b = d1[0] * d2[0] + d1[1] * d2[1] + d1[2] * d2[2]
-    c = d1[0] * r[0] + d1[1] * r[1] + d1[2] * r[2]
-    f = d2[0] * r[0] + d2[1] * r[1] + d2[2] * r[2]
+    p0x, p0y, p0z = _xyz(p0)
+    p1x, p1y, p1z = _xyz(p1)
+    q0x, q0y, q0z = _xyz(q0)
+    q1x, q1y, q1z = _xyz(q1)
+    d1x, d1y, d1z = p1x - p0x, p1y - p0y, p1z - p0z
+    d2x, d2y, d2z = q1x - q0x, q1y - q0y, q1z - q0z
+    rx, ry, rz = p0x - q0x, p0y - q0y, p0z - q0z
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    b = d1x * d2x + d1y * d2y + d1z * d2z
+    c = d1x * rx + d1y * ry + d1z * rz
+    f = d2x * rx + d2y * ry + d2z * rz
 
-    def dist(s: float, t: float) -> float:
-        x, y, z = (r[i] + s * d1[i] - t * d2[i] for i in range(3))
-        return math.sqrt(x * x + y * y + z * z)
+    def dist2(s: float, t: float) -> float:
+        x, y, z = rx + s * d1x - t * d2x, ry + s * d1y - t * d2y, rz + s * d1z - t * d2z
+        return x * x + y * y + z * z
 
     def on_p(t: float) -> float:  # best s for a fixed t
         return 0.0 if a <= 1e-18 else min(1.0, max(0.0, (t * b - c) / a))
@@ -60,13 +66,14 @@ def segment_distance_m(p0, p1, q0, q1) -> float:
     def on_q(s: float) -> float:  # best t for a fixed s
         return 0.0 if e <= 1e-18 else min(1.0, max(0.0, (s * b + f) / e))
 
-    candidates = [(0.0, on_q(0.0)), (1.0, on_q(1.0)), (on_p(0.0), 0.0), (on_p(1.0), 1.0)]
+    best = min(dist2(0.0, on_q(0.0)), dist2(1.0, on_q(1.0)), dist2(on_p(0.0), 0.0),
+               dist2(on_p(1.0), 1.0))
     den = a * e - b * b
     if den > 1e-18 * max(a * e, 1e-30):
         s, t = (b * f - c * e) / den, (a * f - b * c) / den
         if 0.0 <= s <= 1.0 and 0.0 <= t <= 1.0:
-            candidates.append((s, t))
-    return min(dist(s, t) for s, t in candidates)
+            best = min(best, dist2(s, t))
+    return math.sqrt(best)
 
 
 class GroundTruth:
