@@ -157,10 +157,13 @@ def load_series(path: Path) -> dict[str, Series]:
     return out
 
 
-def _tre_mm(vertices: np.ndarray, T_a: np.ndarray, T_b: np.ndarray) -> float:
-    pa = vertices @ T_a[:3, :3].T + T_a[:3, 3]
-    pb = vertices @ T_b[:3, :3].T + T_b[:3, 3]
-    return float(np.linalg.norm(pa - pb, axis=1).mean() * 1e3)
+def _tre_mm(vertices_T: np.ndarray, T_a: np.ndarray, T_b: np.ndarray) -> float:
+    """Mean distance [mm] between the (3, N) vertices [m] placed by T_a and by T_b: the
+    difference (R_a − R_b) v + (t_a − t_b) in one product (a third of two placements' cost)."""
+    d = (T_a[:3, :3] - T_b[:3, :3]) @ vertices_T
+    d += (T_a[:3, 3] - T_b[:3, 3])[:, None]
+    d *= d
+    return float(np.sqrt(d.sum(axis=0)).mean() * 1e3)
 
 
 def handeye_estimate(args) -> tuple[np.ndarray, dict]:
@@ -230,7 +233,7 @@ class PlannerRun:
         # mean by at most 0.5 % over 200 random 1 mm / 0.5° pose errors (measured), at a
         # tenth of the cost.
         step = -(-len(self.model.vertices_m) // TRE_VERTICES)
-        self.tre_vertices_m = np.ascontiguousarray(self.model.vertices_m[::step])
+        self.tre_vertices_T_m = np.ascontiguousarray(self.model.vertices_m[::step].T)  # (3, N)
         rng = np.random.default_rng(args.seed)
         self.roi = user_roi(self.truth, self.model, rng)
         table_z = table_height_m(self.scene)
@@ -270,6 +273,7 @@ class PlannerRun:
         self.limit_violations = 0
         self.last_obs = None
         self.last_cmd = np.zeros(3)
+        self._holding = False  # the last iiwa command was zero (see _hold)
         self.tracking_ms: list[float] = []
         self.fault_rng = np.random.default_rng(args.seed + 7919)
         self.dropped_frames = 0
@@ -364,7 +368,7 @@ class PlannerRun:
         obs = self.last_obs
         q = self.sim.joint_positions("iiwa")
         if obs is None or not self.orbit.locked or self.target_est is None:
-            self.sim.command_velocities("iiwa", np.zeros(7))
+            self._hold()
             self.last_cmd = np.zeros(3)
             return
         cam = (self._fk(q).T_base_flange @ self.X)[:3, 3]
@@ -376,10 +380,19 @@ class PlannerRun:
                                  omega_a_rad_s=self.omega_a)
         self.last_cmd = omega
         if not np.any(omega):
-            self.sim.command_velocities("iiwa", np.zeros(7))
+            self._hold()
             return
         cmd = self.orbit.command(q, omega, self.target_est)
         self.sim.command_velocities("iiwa", cmd.qdot_rad_s)
+        self._holding = False
+
+    def _hold(self) -> None:
+        """A zero joint-velocity command. Once sent, sending it again changes nothing (the
+        target, already within the limits, stays put), so it is sent once per still spell: it
+        cost ~0.15 ms a tick on this machine, 0.4 ms a depth frame."""
+        if not self._holding:
+            self.sim.command_velocities("iiwa", np.zeros(7))
+            self._holding = True
 
     def measure(self, frame_tick: bool) -> None:
         """Truth-side metrics for this tick (the costly ones on camera ticks only)."""
@@ -400,7 +413,7 @@ class PlannerRun:
             s.reg_err_mm.append(s.reg_err_mm[-1] if s.reg_err_mm else float("nan"))
         elif self.T_cb is not None:
             T_wb_est = self._fk(q).T_base_flange @ self.X @ self.T_cb
-            s.reg_err_mm.append(_tre_mm(self.tre_vertices_m, T_wb_est, tr.T_world_bone))
+            s.reg_err_mm.append(_tre_mm(self.tre_vertices_T_m, T_wb_est, tr.T_world_bone))
         else:
             s.reg_err_mm.append(float("nan"))
         if tr.arm_contacts():

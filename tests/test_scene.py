@@ -247,6 +247,18 @@ def test_velocity_commands_are_scaled_to_speed_limits_and_clipped_to_joint_limit
         sim.command_velocities("iiwa", np.array([np.nan] * 7))
 
 
+def test_a_zero_velocity_command_repeated_changes_nothing(lab):
+    # scenarios.lab sends a zero command once per still spell on this property
+    sim = Simulation(lab, SimConfig(render=False, interpolate_commands=True))
+    for qd in (np.full(7, 0.3), np.zeros(7)):
+        sim.command_velocities("iiwa", qd)
+        sim.step()
+    target, ctrl = sim.arms["iiwa"].target_q.copy(), sim.data.ctrl.copy()
+    assert np.array_equal(sim.command_velocities("iiwa", np.zeros(7)), np.zeros(7))
+    assert np.array_equal(sim.arms["iiwa"].target_q, target)
+    assert np.array_equal(sim.data.ctrl, ctrl)
+
+
 def test_torque_sensors_read_drive_torque_with_noise_and_bias(lab):
     cfg = TorqueSensorConfig(noise_std_nm=0.2, bias_max_nm=0.5)
     sim = Simulation(lab, SimConfig(render=False, torque_sensor=cfg))
