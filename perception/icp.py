@@ -16,7 +16,10 @@ converged in 2-3 iterations; a scipy KD-tree built once was no faster, its queri
 - stop after ``max_iterations`` or when both fitness and RMSE change by less than their
   tolerances between iterations (Open3D's ``ICPConvergenceCriteria`` test, with its defaults).
   In the lab run that took 2-3 steps; a test on the step size instead (1-10 µm) never
-  triggered first, the rotation still moving ~0.6 mrad a step when the scores settle.
+  triggered first, the rotation still moving ~0.6 mrad a step when the scores settle. It also
+  stops when the scores are back at those of two steps before: where the grid's answer is not
+  the exact nearest sample, the pose can alternate between two states whose RMSE differs by
+  ~2 µm (4 of 168 lab calls ran to the 20-step limit that way; Open3D's took 1-6 steps).
 
 Pure numpy and scipy; no rendering, no Open3D.
 """
@@ -165,7 +168,7 @@ class IcpTarget:
         ok, j, d = self.correspond(src, allowed)
         fitness, rmse = _score(ok, d, len(src))
         step_fn = self._plane_step if method == "plane" else self._point_step
-        it = 0
+        it, prev = 0, None
         while it < max_iterations and len(ok) >= 3:
             step = step_fn(src, ok, j)
             if step is None:  # degenerate correspondences: no unique update
@@ -174,10 +177,13 @@ class IcpTarget:
             T = step @ T
             src = src @ step[:3, :3].T + step[:3, 3]
             ok, j, d = self.correspond(src, allowed)
-            prev = (fitness, rmse)
+            before, prev = prev, (fitness, rmse)
             fitness, rmse = _score(ok, d, len(src))
             if abs(prev[0] - fitness) < fitness_tol and abs(prev[1] - rmse) < rmse_tol_m:
                 break
+            if (before is not None and abs(before[0] - fitness) < fitness_tol
+                    and abs(before[1] - rmse) < rmse_tol_m):
+                break  # back where it was two steps ago: a 2-cycle (see the module note)
         return IcpResult(T, fitness, rmse, it)
 
     def _plane_step(self, src: np.ndarray, ok: np.ndarray, j: np.ndarray) -> np.ndarray | None:
