@@ -78,6 +78,17 @@ def test_follows_a_bone_moving_5mm_and_2deg_per_frame(lab):
     assert np.median(tre) < 5e-4
 
 
+def test_point_to_point_icp_tracks_too(lab):
+    trk = Tracker(lab.model, lab.roi, lab.table, TrackingConfig(icp="point"))
+    lab.placer.place(0, 0, 0, 0, 0)
+    assert lab.update(trk).tracking
+    for i in range(1, 6):
+        lab.placer.place(0.002 * i, 0.0, 1.0 * i, 0, 0)
+        r = lab.update(trk)
+        assert r.tracking and not r.reacquired, (i, r.reason)
+        assert lab.tre(r) < 1.5e-3
+
+
 def test_icp_matches_against_the_camera_facing_samples_with_the_same_result(lab):
     facing = Tracker(lab.model, lab.roi, lab.table)
     every = Tracker(lab.model, lab.roi, lab.table, TrackingConfig(max_facing_deg=180.0))
@@ -205,3 +216,6 @@ def test_result_invariants_and_config_validation():
         with pytest.raises(ValueError, match=rf"^tracking max_facing_deg {bad} must be in "
                                              r"\(0, 180\]$"):
             TrackingConfig(max_facing_deg=bad)
+    with pytest.raises(ValueError, match=r"^unknown tracking ICP variant 'gicp'; allowed: "
+                                         r"plane, point$"):
+        TrackingConfig(icp="gicp")
