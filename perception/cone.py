@@ -40,6 +40,7 @@ stable when the obstacle covers the line of sight, where the nearest point sits 
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -192,6 +193,13 @@ def visible_cone_half_angle_rad(
     return math.atan(s_max * math.tan(half_angle_rad) / near_limit_m)
 
 
+@functools.lru_cache(maxsize=4)
+def _ring(samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of ``samples`` angles evenly around a circle."""
+    ang = np.linspace(0.0, 2.0 * math.pi, samples, endpoint=False)
+    return np.cos(ang), np.sin(ang)
+
+
 def direction_disc_roi(
     direction_cam: np.ndarray, half_angle_rad: float, intrinsics, samples: int = 16
 ) -> tuple[int, int, int, int]:
@@ -199,33 +207,41 @@ def direction_disc_roi(
     ``half_angle_rad`` of ``direction_cam`` (camera frame C, optical axis -z).
 
     The whole image if the disc reaches 80 deg or behind the camera; empty if it misses it.
+    Scalars and one 16-sample ring: it runs every frame (~4x cheaper than (N, 3) arrays).
     """
     w, h = int(intrinsics.width), int(intrinsics.height)
-    d = np.asarray(direction_cam, dtype=float)
-    d = d / np.linalg.norm(d)
-    cos_axis = -d[2]
-    if half_angle_rad >= math.radians(80.0) or math.acos(max(-1.0, min(1.0, cos_axis))) + \
+    dx, dy, dz = (float(x) for x in direction_cam)
+    n = math.sqrt(dx * dx + dy * dy + dz * dz)
+    dx, dy, dz = dx / n, dy / n, dz / n
+    if half_angle_rad >= math.radians(80.0) or math.acos(max(-1.0, min(1.0, -dz))) + \
             half_angle_rad >= math.radians(80.0):
         return 0, h, 0, w
-    # two unit vectors perpendicular to d
-    e = np.eye(3)[int(np.argmin(np.abs(d)))]
-    p1 = np.cross(d, e)
-    p1 /= np.linalg.norm(p1)
-    p2 = np.cross(d, p1)
-    ang = np.linspace(0.0, 2.0 * math.pi, samples, endpoint=False)
-    c, s = math.cos(half_angle_rad), math.sin(half_angle_rad)
+    # two unit vectors perpendicular to d: p1 = d × e (e the axis least along d), p2 = d × p1
+    ax, ay, az = abs(dx), abs(dy), abs(dz)
+    if ax <= ay and ax <= az:
+        p1 = (0.0, dz, -dy)
+    elif ay <= az:
+        p1 = (-dz, 0.0, dx)
+    else:
+        p1 = (dy, -dx, 0.0)
+    m = math.sqrt(p1[0] ** 2 + p1[1] ** 2 + p1[2] ** 2)
+    p1x, p1y, p1z = p1[0] / m, p1[1] / m, p1[2] / m
+    p2x, p2y, p2z = dy * p1z - dz * p1y, dz * p1x - dx * p1z, dx * p1y - dy * p1x
+    cos_a, sin_a = _ring(samples)
     # directions on the cone of half-angle `half_angle_rad` about d, widened by 1/cos(pi/samples)
-    # so that the polygon of samples encloses the circle
-    widen = 1.0 / math.cos(math.pi / samples)
-    rim = c * d[None, :] + widen * s * (np.cos(ang)[:, None] * p1 + np.sin(ang)[:, None] * p2)
-    pts = np.vstack([rim, d[None, :]])
-    z = -pts[:, 2]
-    u = intrinsics.cx + intrinsics.fx * pts[:, 0] / z
-    v = intrinsics.cy - intrinsics.fy * pts[:, 1] / z
-    c0 = max(0, int(math.floor(u.min())) - 1)
-    c1 = min(w, int(math.ceil(u.max())) + 1)
-    r0 = max(0, int(math.floor(v.min())) - 1)
-    r1 = min(h, int(math.ceil(v.max())) + 1)
+    # so that the polygon of samples encloses the circle; and d itself
+    c, ws = math.cos(half_angle_rad), math.sin(half_angle_rad) / math.cos(math.pi / samples)
+    x = c * dx + ws * (cos_a * p1x + sin_a * p2x)
+    y = c * dy + ws * (cos_a * p1y + sin_a * p2y)
+    z = -(c * dz + ws * (cos_a * p1z + sin_a * p2z))
+    u = intrinsics.cx + intrinsics.fx * x / z
+    v = intrinsics.cy - intrinsics.fy * y / z
+    ud = intrinsics.cx + intrinsics.fx * dx / -dz
+    vd = intrinsics.cy - intrinsics.fy * dy / -dz
+    c0 = max(0, int(math.floor(min(float(u.min()), ud))) - 1)
+    c1 = min(w, int(math.ceil(max(float(u.max()), ud))) + 1)
+    r0 = max(0, int(math.floor(min(float(v.min()), vd))) - 1)
+    r1 = min(h, int(math.ceil(max(float(v.max()), vd))) + 1)
     if c0 >= c1 or r0 >= r1:
         return 0, 0, 0, 0
     return r0, r1, c0, c1
