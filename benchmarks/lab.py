@@ -16,7 +16,9 @@ runs of the same code on this shared machine moved by 10-25 %.
 In the same rounds it times what the issue gives as the bound: render plus physics alone
 (benchmarks/realtime.py's "+ depth render (clean)" set-up: both arms, 30 Hz clean depth, nothing
 else), "near 3x and 9x" at 640x480 and 320x240 on the machine the targets were set on. It
-prints each lab factor as a share of that bound beside the targets' share (3/9 and 1.5/3):
+prints each lab factor as a share of that bound beside the targets' share (3/9 and 1.5/3),
+the best lab run over the best bound run and, with ``--repeat`` > 1, each round's lab run over
+that round's bound (the bound moved from 4.7x to 7.1x between rounds of one run on 2026-12-21):
 this machine's speed moved by a third between days, and the share tells the code's cost from
 the machine's. With ``--detail`` it also times the parts of the stages where the loop calls
 them (GL render, noise, the tracker's crop, ICP and verification, global registration,
@@ -102,6 +104,21 @@ def _instrument(run: lab.PlannerRun, totals: dict) -> None:
     run.measure = _timed(totals, "truth metrics", run.measure)
     run.truth.visible_bone_fraction = _timed(totals, "truth metrics",
                                              run.truth.visible_bone_fraction)
+
+
+def round_shares(lab_rtfs: list[float], bound_rtfs: list[float]) -> list[float]:
+    """Each round's lab factor over the same round's bound: the two ran minutes apart, so a
+    fast or slow spell of the machine moves both (the best lab run over the best bound run,
+    printed first, can pair different spells)."""
+    if len(lab_rtfs) != len(bound_rtfs):
+        raise ValueError(f"{len(lab_rtfs)} lab runs against {len(bound_rtfs)} bound runs")
+    return [x / b for x, b in zip(lab_rtfs, bound_rtfs, strict=True)]
+
+
+def _median(xs: list[float]) -> float:
+    ys = sorted(xs)
+    n = len(ys)
+    return ys[n // 2] if n % 2 else 0.5 * (ys[n // 2 - 1] + ys[n // 2])
 
 
 def _detail_patches() -> list[tuple[object, str, str]]:
@@ -227,6 +244,12 @@ def main() -> None:
                 print(f"  share of the bound {'with' if record else 'without'} recording: "
                       f"{got}; the target's: {target / ISSUE_BOUND[res]:.2f} "
                       f"({target:g}x of {ISSUE_BOUND[res]:g}x)")
+                if a.repeat > 1:
+                    per = "; ".join(
+                        f"{p} {_median(sh):.2f} ({', '.join(f'{x:.2f}' for x in sh)})"
+                        for p in planners
+                        for sh in [round_shares([r["rtf"] for r in runs[(p, record)]], bound)])
+                    print(f"    per round, against that round's bound (median): {per}")
     print("\ntargets: " + "; ".join(f">= {plain:g}x ({r}) without recording, >= {rec:g}x with"
                                    for r, (plain, rec) in TARGETS.items()))
     if a.size_duration > 0:
