@@ -273,7 +273,6 @@ class PlannerRun:
         self.limit_violations = 0
         self.last_obs = None
         self.last_cmd = np.zeros(3)
-        self._holding = False  # the last iiwa command was zero (see _hold)
         self.tracking_ms: list[float] = []
         self.fault_rng = np.random.default_rng(args.seed + 7919)
         self.dropped_frames = 0
@@ -368,7 +367,7 @@ class PlannerRun:
         obs = self.last_obs
         q = self.sim.joint_positions("iiwa")
         if obs is None or not self.orbit.locked or self.target_est is None:
-            self._hold()
+            self.sim.command_velocities("iiwa", np.zeros(7))
             self.last_cmd = np.zeros(3)
             return
         cam = (self._fk(q).T_base_flange @ self.X)[:3, 3]
@@ -380,19 +379,10 @@ class PlannerRun:
                                  omega_a_rad_s=self.omega_a)
         self.last_cmd = omega
         if not np.any(omega):
-            self._hold()
+            self.sim.command_velocities("iiwa", np.zeros(7))
             return
         cmd = self.orbit.command(q, omega, self.target_est)
         self.sim.command_velocities("iiwa", cmd.qdot_rad_s)
-        self._holding = False
-
-    def _hold(self) -> None:
-        """A zero joint-velocity command. Once sent, sending it again changes nothing (the
-        target, already within the limits, stays put), so it is sent once per still spell: it
-        cost ~0.15 ms a tick on this machine, 0.4 ms a depth frame."""
-        if not self._holding:
-            self.sim.command_velocities("iiwa", np.zeros(7))
-            self._holding = True
 
     def measure(self, frame_tick: bool) -> None:
         """Truth-side metrics for this tick (the costly ones on camera ticks only)."""

@@ -109,13 +109,12 @@ class ArmHandle:
     body_ids: np.ndarray
     target_q: np.ndarray = field(default_factory=lambda: np.zeros(7))
 
-    @property
-    def limits(self) -> np.ndarray:
-        return np.asarray(self.spec.joint_limits_rad)
-
-    @property
-    def max_speed(self) -> np.ndarray:
-        return np.asarray(self.spec.max_speed_rad_s)
+    def __post_init__(self) -> None:
+        # the spec is fixed: its limits as arrays once, not on every command
+        self.limits = np.asarray(self.spec.joint_limits_rad)  # (7, 2) [rad]
+        self.max_speed = np.asarray(self.spec.max_speed_rad_s)  # (7,) [rad/s]
+        self.command_lo_rad = self.limits[:, 0] + Simulation.LIMIT_MARGIN_RAD
+        self.command_hi_rad = self.limits[:, 1] - Simulation.LIMIT_MARGIN_RAD
 
 
 def _arm_handle(model: mujoco.MjModel, key: str, prefix: str, spec: ArmSpec) -> ArmHandle:
@@ -228,10 +227,7 @@ class Simulation:
         if q.shape != (len(h.qpos_adr),) or not np.all(np.isfinite(q)):
             raise ValueError(f"joint position command for '{arm}' must be 7 finite values")
         step = h.max_speed * self.config.control_dt_s
-        q = np.clip(q, h.target_q - step, h.target_q + step)
-        h.target_q = np.clip(q, h.limits[:, 0] + self.LIMIT_MARGIN_RAD,
-                             h.limits[:, 1] - self.LIMIT_MARGIN_RAD)
-        self.data.ctrl[h.actuator_ids] = h.target_q
+        self._set_target(h, np.clip(q, h.target_q - step, h.target_q + step))
         return h.target_q.copy()
 
     def command_velocities(self, arm: str, qdot_rad_s: np.ndarray) -> np.ndarray:
@@ -242,12 +238,22 @@ class Simulation:
         qd = np.asarray(qdot_rad_s, dtype=float)
         if qd.shape != (len(h.qpos_adr),) or not np.all(np.isfinite(qd)):
             raise ValueError(f"joint velocity command for '{arm}' must be 7 finite values")
-        scale = np.max(np.abs(qd) / h.max_speed)
-        if scale > 1.0:
-            qd = qd / scale
-        before = h.target_q.copy()
-        after = self.command_positions(arm, before + qd * self.config.control_dt_s)
-        return (after - before) / self.config.control_dt_s
+        before = h.target_q
+        if not qd.any():  # hold (every tick of a still camera): the speed clip is the identity
+            self._set_target(h, before)
+        else:
+            scale = np.max(np.abs(qd) / h.max_speed)
+            if scale > 1.0:
+                qd = qd / scale
+            dt = self.config.control_dt_s
+            step = h.max_speed * dt  # the scaled step is within it up to rounding: clip as ever
+            self._set_target(h, np.clip(before + qd * dt, before - step, before + step))
+        return (h.target_q - before) / self.config.control_dt_s
+
+    def _set_target(self, h: ArmHandle, q: np.ndarray) -> None:
+        """The new target [rad], kept LIMIT_MARGIN_RAD inside the joint limits."""
+        h.target_q = np.clip(q, h.command_lo_rad, h.command_hi_rad)
+        self.data.ctrl[h.actuator_ids] = h.target_q
 
     def _arm(self, arm: str) -> ArmHandle:
         if arm not in self.arms:

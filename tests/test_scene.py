@@ -248,7 +248,7 @@ def test_velocity_commands_are_scaled_to_speed_limits_and_clipped_to_joint_limit
 
 
 def test_a_zero_velocity_command_repeated_changes_nothing(lab):
-    # scenarios.lab sends a zero command once per still spell on this property
+    # a still camera's every tick: the cheap hold path must leave the state as it was
     sim = Simulation(lab, SimConfig(render=False, interpolate_commands=True))
     for qd in (np.full(7, 0.3), np.zeros(7)):
         sim.command_velocities("iiwa", qd)
