@@ -70,6 +70,7 @@ __all__ = [
     "as_cloud",
     "below_table",
     "depth_agreement",
+    "facing_samples",
     "model_cloud",
     "model_down",
     "refine",
@@ -476,15 +477,12 @@ def depth_agreement(T_cam_bone: np.ndarray, model: BoneModel, depth_m: np.ndarra
     whichever is larger. Measured on noise-free renders, a correct pose gave 3.6-8 % violations
     when only the pixel itself was compared and without the incidence limit, 0.0 % with both.
     """
-    P, N, n_dot_p, p_sq = _check_samples(model, _check_sample_size(cfg.voxel_m))
+    voxel_m = _check_sample_size(cfg.voxel_m)
     R, t = T_cam_bone[:3, :3], T_cam_bone[:3, 3]
-    # Row-per-axis arrays and precomputed n·p, |p|²: with s = Rᵀt a sample is at R (p + s) in C,
-    # n_c·p_c = n·p + n·s and |p_c|² = |p|² + 2 p·s + |s|², so the facing test needs no (N, 3)
-    # temporaries and only the facing samples are transformed (3x faster than row arrays).
-    s = R.T @ t
-    dist = np.sqrt(np.maximum(p_sq + 2.0 * (s @ P) + s @ s, 0.0))
-    facing = -(n_dot_p + s @ N) > math.cos(math.radians(cfg.max_incidence_deg)) * dist
-    pc = R @ P.compress(facing, axis=1) + t[:, None]
+    # Only the facing samples are transformed (3x faster than transforming all as row arrays);
+    # the camera sits at −Rᵀt in the bone frame.
+    facing = facing_samples(model, voxel_m, -(R.T @ t), cfg.max_incidence_deg)
+    pc = R @ _check_samples(model, voxel_m)[0].compress(facing, axis=1) + t[:, None]
     z = -pc[2]
     with np.errstate(divide="ignore", invalid="ignore"):
         u = k.cx + k.fx * pc[0] / z
@@ -511,8 +509,23 @@ def depth_agreement(T_cam_bone: np.ndarray, model: BoneModel, depth_m: np.ndarra
     return float(np.mean(z < near - margin)), float(np.mean(np.abs(z - d) <= margin))
 
 
+def facing_samples(model: BoneModel, voxel_m: float, camera_bone_m: np.ndarray,
+                   max_angle_deg: float) -> np.ndarray:
+    """(N,) bool over the model's ``voxel_m`` samples (:func:`model_down` order): those whose
+    normal lies within ``max_angle_deg`` of the direction to the camera at ``camera_bone_m``
+    (its centre in the bone frame [m]).
+
+    n·(c − p) > cos · |c − p| with n·p and |p|² kept per sample: mat-vec products on (3, N)
+    rows, no (N, 3) temporaries.
+    """
+    P, N, n_dot_p, p_sq = _check_samples(model, voxel_m)
+    c = np.asarray(camera_bone_m, dtype=float)
+    dist = np.sqrt(np.maximum(p_sq - 2.0 * (c @ P) + c @ c, 0.0))
+    return c @ N - n_dot_p > math.cos(math.radians(max_angle_deg)) * dist
+
+
 def _check_samples(model: BoneModel, voxel_m: float):
-    """The visibility tests' model samples as (3, N) points and normals [m], with n·p and |p|²
+    """The model's ``voxel_m`` samples as (3, N) points and normals [m], with n·p and |p|²
     per sample (bone frame; kept in the model's cache)."""
     key = ("check", round(voxel_m, 6))
     if key not in model.cache:

@@ -44,6 +44,7 @@ from perception.registration import (
     RejectedPoseError,
     Verification,
     as_cloud,
+    facing_samples,
     model_down,
     read_only_pose,
     register,
@@ -198,11 +199,6 @@ class Tracker:
         self._T_wb_held: np.ndarray | None = None  # last tracked pose while lost, world
         self._lost_frames = 0
         self._icp = _icp_target(model, self.cfg.model_voxel_m, self.cfg.max_distance_m)
-        self._target_points = self._icp.points_m  # bone frame [m]
-        self._target_normals = self._icp.normals
-        self._target_np = np.einsum("ij,ij->i", self._target_normals, self._target_points)
-        self._target_pp = np.einsum("ij,ij->i", self._target_points, self._target_points)
-        self._facing_cos = math.cos(math.radians(self.cfg.max_facing_deg))
         self._corners = model.box_corners_m(self.cfg.crop_margin_m)
         self._lo = model.vertices_m.min(axis=0) - self.cfg.crop_margin_m
         self._hi = model.vertices_m.max(axis=0) + self.cfg.crop_margin_m
@@ -289,11 +285,8 @@ class Tracker:
         bone frame [m])."""
         if self.cfg.max_facing_deg >= 180.0:
             return None
-        # n·(c − p) > cos · |c − p|, with n·p and |p|² precomputed: three mat-vec products
-        # instead of (N, 3) temporaries.
-        p, n, c = self._target_points, self._target_normals, camera_bone_m
-        dist = np.sqrt(np.maximum(c @ c - 2.0 * (p @ c) + self._target_pp, 0.0))
-        return n @ c - self._target_np > self._facing_cos * dist
+        return facing_samples(self.model, self.cfg.model_voxel_m, camera_bone_m,
+                              self.cfg.max_facing_deg)
 
     def _crop(self, depth_m, k, T_cb_pred: np.ndarray, T_wc: np.ndarray) -> np.ndarray:
         corners = self._corners @ T_cb_pred[:3, :3].T + T_cb_pred[:3, 3]

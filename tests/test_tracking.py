@@ -101,7 +101,7 @@ def test_icp_matches_against_the_camera_facing_samples_with_the_same_result(lab)
     # the target at the tracked pose: only samples facing the camera within 120 deg
     T_bc = inv_T(inv_T(lab.truth.T_world_cam) @ facing._T_wb)
     mask = facing._facing(T_bc[:3, 3])
-    p, n = facing._target_points, facing._target_normals
+    p, n = facing._icp.points_m, facing._icp.normals
     to_cam = T_bc[:3, 3] - p
     cos = np.einsum("ij,ij->i", n, to_cam) / np.linalg.norm(to_cam, axis=1)
     np.testing.assert_array_equal(mask, cos > math.cos(math.radians(120.0)))
