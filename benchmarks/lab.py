@@ -39,6 +39,7 @@ import argparse
 import contextlib
 import io
 import os
+import statistics
 import sys
 import tempfile
 import time
@@ -113,12 +114,6 @@ def round_shares(lab_rtfs: list[float], bound_rtfs: list[float]) -> list[float]:
     if len(lab_rtfs) != len(bound_rtfs):
         raise ValueError(f"{len(lab_rtfs)} lab runs against {len(bound_rtfs)} bound runs")
     return [x / b for x, b in zip(lab_rtfs, bound_rtfs, strict=True)]
-
-
-def _median(xs: list[float]) -> float:
-    ys = sorted(xs)
-    n = len(ys)
-    return ys[n // 2] if n % 2 else 0.5 * (ys[n // 2 - 1] + ys[n // 2])
 
 
 def _detail_patches() -> list[tuple[object, str, str]]:
@@ -246,7 +241,7 @@ def main() -> None:
                       f"({target:g}x of {ISSUE_BOUND[res]:g}x)")
                 if a.repeat > 1:
                     per = "; ".join(
-                        f"{p} {_median(sh):.2f} ({', '.join(f'{x:.2f}' for x in sh)})"
+                        f"{p} {statistics.median(sh):.2f} ({', '.join(f'{x:.2f}' for x in sh)})"
                         for p in planners
                         for sh in [round_shares([r["rtf"] for r in runs[(p, record)]], bound)])
                     print(f"    per round, against that round's bound (median): {per}")

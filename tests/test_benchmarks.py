@@ -32,6 +32,5 @@ def _bench_lab(monkeypatch):
 def test_lab_shares_pair_each_round_with_its_own_bound(monkeypatch):
     mod = _bench_lab(monkeypatch)
     assert mod.round_shares([2.0, 1.5, 1.8], [6.0, 5.0, 4.5]) == [2.0 / 6.0, 0.3, 0.4]
-    assert mod._median([0.3, 0.1, 0.2]) == 0.2 and mod._median([0.4, 0.1]) == 0.25
     with pytest.raises(ValueError, match=r"^1 lab runs against 2 bound runs$"):
         mod.round_shares([1.0], [2.0, 3.0])
