@@ -4,8 +4,9 @@ Open3D's ``registration_icp`` builds a KD-tree over its target on every call. Fo
 target (~3,300 camera-facing model samples at 3 mm) that build was about half of each ICP call
 (1.4 of 2.9 ms at 320x240, measured on the lab run's own ICP inputs), while the ICP itself
 converged in 2-3 iterations; a scipy KD-tree built once was no faster, its queries cost
-0.4-0.5 ms each. :class:`IcpTarget` instead tabulates the nearest sample once on a grid
-(:class:`NearestSampleGrid`, 40 µs per lookup) and runs the same algorithm:
+0.3-0.5 ms each. :class:`IcpTarget` instead tabulates the nearest sample once on a grid
+(:class:`NearestSampleGrid`: 0.15-0.56 ms, median 0.26 ms, per lookup of a lab frame's ~514
+points) and runs the same algorithm:
 
 - correspondences: each source point's nearest target sample, if within ``max_distance_m``
   (optionally only among an ``allowed`` subset: a correspondence to another sample is dropped);
@@ -45,9 +46,10 @@ class NearestSampleGrid:
     Each cell holds the sample nearest to its centre (−1 if none is within ``max_distance_m`` +
     ``cell_m``, so no point in it has one within ``max_distance_m``). A query takes its cell's
     sample, then the nearest of that sample and its ``neighbours`` nearest samples (one descent
-    step). Measured on the lab run's ICP inputs (3 mm samples, 1.5 mm cells): the cell's
-    sample alone was the true nearest for 80 % of the points (up to 1.2 mm farther), the
-    descent step raises that to 99.9 % (tests/test_icp.py checks > 99 % on a bone model).
+    step). Measured on a lab run's 168 ICP inputs at their final poses (the knee's 4,581
+    samples at 3 mm, 1.5 mm cells): the cell's sample alone was the true nearest for 76.9 % of
+    the points (up to 2.2 mm farther), the descent step raises that to 99.6 %
+    (tests/test_icp.py checks > 99 % on a bone model).
     Points outside the grid's box are farther than ``max_distance_m`` from every sample.
     """
 

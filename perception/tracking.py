@@ -343,7 +343,7 @@ def _replace(cfg: RegistrationConfig, **changes) -> RegistrationConfig:
 
 def _icp_target(model: BoneModel, voxel_m: float, max_distance_m: float) -> IcpTarget:
     """The ICP target of a model's ``voxel_m`` samples, kept in the model's cache: its grid
-    takes ~0.3-0.7 s to build (the knee phantom, 1.5 mm cells), once per process."""
+    takes 0.6-0.8 s to build (the knee phantom, 1.5 mm cells; measured), once per process."""
     key = ("icp", round(voxel_m, 6), round(max_distance_m, 6))
     if key not in model.cache:
         down = model_down(model, voxel_m)

@@ -159,7 +159,7 @@ def load_series(path: Path) -> dict[str, Series]:
 
 def _tre_mm(vertices_T: np.ndarray, T_a: np.ndarray, T_b: np.ndarray) -> float:
     """Mean distance [mm] between the (3, N) vertices [m] placed by T_a and by T_b: the
-    difference (R_a − R_b) v + (t_a − t_b) in one product (a third of two placements' cost)."""
+    difference (R_a − R_b) v + (t_a − t_b) in one product (a fifth of two placements' cost)."""
     d = (T_a[:3, :3] - T_b[:3, :3]) @ vertices_T
     d += (T_a[:3, 3] - T_b[:3, 3])[:, None]
     d *= d
