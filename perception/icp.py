@@ -124,8 +124,7 @@ class IcpTarget:
                                  f"got {nrm.shape}")
             self.normals = np.ascontiguousarray(nrm)
         self.grid = NearestSampleGrid(pts, max_distance_m, cell_m)
-        self.points_m = self.grid.points_m
-        self.max_distance_m = self.grid.max_distance_m
+        self.points_m = self.grid.points_m  # the grid's contiguous copy
 
     def __len__(self) -> int:
         return len(self.points_m)
