@@ -9,7 +9,10 @@ tracking, cone watch, escape planner and IK, and the truth metrics of the summar
 same seed: without recording, and recording to an `.rrd` as `regassist lab` does. It prints the
 real-time factor (simulated s / wall s of the loop; the hand-eye calibration, scene build and
 obstacle plan before it are not counted, the initial registration in the first frame is) and
-the cost of each stage per depth frame. Each set-up runs ``--repeat`` times (3), round-robin
+the cost of each stage per depth frame. The noise model runs on the pixels a stage reads, when
+it reads them (``sim.depth.NoisyDepth``), so its cost is inside the stage that reads: tracking
+and cone watch their regions, recording the whole image at its rate; "render" holds the GL
+render and the frame's random draws. Each set-up runs ``--repeat`` times (3), round-robin
 over the set-ups; it prints the best run's factor and stages and every run's factor: repeated
 runs of the same code on this shared machine moved by 10-25 %.
 
@@ -61,14 +64,15 @@ ISSUE_BOUND = {"320x240": 9.0, "640x480": 3.0}
 TARGETS = {"320x240": (3.0, 2.5), "640x480": (1.5, 1.2)}  # (without, with recording)
 BOUND_SETUP = REALTIME_SETUPS["+ depth render (clean)"]  # render plus physics alone
 
-STAGES = ("render+noise", "tracking", "cone watch", "control", "truth metrics", "recording")
+STAGES = ("render", "tracking", "cone watch", "control", "truth metrics", "recording")
 
 # --detail: what the stages are made of, timed where the loop calls them (nested in the stages
 # above; indented labels are parts of the label above them): (module, class or None,
 # attribute, label).
 DETAIL = (
     ("sim.camera", "_DepthRenderer", "render", "GL render + read-back (incl. the 10 Hz bone-only)"),
-    ("sim.depth", "NoiseModel", "apply", "Xtion noise"),
+    ("sim.depth", "NoiseModel", "frame", "Xtion noise: the frame's draws"),
+    ("sim.depth", "NoisyDepth", "_fill", "Xtion noise: the regions read"),
     ("perception.tracking", "Tracker", "_crop", "tracking crop"),
     ("perception.icp", "IcpTarget", "align", "tracking ICP"),
     ("perception.tracking", None, "verify", "tracking verification"),
@@ -98,7 +102,7 @@ def _timed(totals: dict, stage: str, fn):
 
 def _instrument(run: lab.PlannerRun, totals: dict) -> None:
     cam = run.sim.camera
-    cam.render = _timed(totals, "render+noise", cam.render)
+    cam.render = _timed(totals, "render", cam.render)
     run.tracker.update = _timed(totals, "tracking", run.tracker.update)
     run.cone.update = _timed(totals, "cone watch", run.cone.update)
     run.control = _timed(totals, "control", run.control)

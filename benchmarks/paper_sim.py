@@ -142,7 +142,7 @@ def bench_cone(resolution: tuple[int, int], frames: int) -> float:
     for i in range(frames):
         f = depth_frames[i % len(depth_frames)]
         t0 = time.perf_counter()
-        obs = watch.update(i / 30.0, f.depth_m, f.rays, f.intrinsics, target_cam, T_world_cam=T_wc,
+        obs = watch.update(i / 30.0, f.depth, f.rays, f.intrinsics, target_cam, T_world_cam=T_wc,
                            T_cam_bone=T_cw @ truth.T_world_bone)
         times.append(time.perf_counter() - t0)
         assert obs.detected

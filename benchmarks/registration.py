@@ -206,7 +206,7 @@ def track(lab_: Lab, poses, rng, hidden: float | None = None) -> dict:
     trk = lab_.tracker(rng)
     lab_.placer.place(*poses[0])
     frame = lab.next_frame(lab_.sim)
-    first = trk.update(frame.depth_m, frame.intrinsics, lab_.T_wc_est())
+    first = trk.update(frame.depth, frame.intrinsics, lab_.T_wc_est())
     offset = lab_.offset_for(hidden) if hidden else None
     lat, tre, vis, lost, wrong = [], [], [], 0, 0
     for p in poses[1:]:
@@ -215,7 +215,7 @@ def track(lab_: Lab, poses, rng, hidden: float | None = None) -> dict:
             lab_.occlude(offset)
             vis.append(lab_.visible_fraction())
         frame = lab.next_frame(lab_.sim)
-        r = trk.update(frame.depth_m, frame.intrinsics, lab_.T_wc_est())
+        r = trk.update(frame.depth, frame.intrinsics, lab_.T_wc_est())
         if not r.reacquired:
             lat.append(r.latency_s)
         if r.tracking:

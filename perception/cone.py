@@ -49,6 +49,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from controllers.escape import obstacle_angular_velocity
+from perception.depth_image import as_depth_image
 
 TRACK_MODES = ("centroid", "nearest")
 
@@ -416,7 +417,8 @@ class ConeWatch:
     ) -> ConeObservation:
         """Process one depth frame.
 
-        ``depth_m`` (H, W) planar depth [m], 0 invalid; ``rays`` (H, W, 3) per-pixel rays with
+        ``depth_m`` (H, W) planar depth [m], 0 invalid (only the cone's block is read, see
+        :mod:`perception.depth_image`); ``rays`` (H, W, 3) per-pixel rays with
         z = -1 (so the organised cloud is ``rays * depth``); ``intrinsics`` has fx, fy, cx, cy,
         width, height [px]; ``target_cam_m`` the registered target in camera frame C [m];
         ``T_world_cam`` the camera pose (robot FK x hand-eye; identity if None);
@@ -428,10 +430,11 @@ class ConeWatch:
             raise ValueError(
                 f"frames must arrive in time order: {time_s} s after {self._last_time} s"
             )
-        depth = np.asarray(depth_m)
-        if depth.ndim != 2 or rays.shape != depth.shape + (3,):
+        depth = as_depth_image(depth_m)
+        shape = tuple(depth.shape)
+        if len(shape) != 2 or rays.shape != shape + (3,):
             raise ValueError(
-                f"depth_m (H, W) and rays (H, W, 3) must match, got {depth.shape} and {rays.shape}"
+                f"depth_m (H, W) and rays (H, W, 3) must match, got {shape} and {rays.shape}"
             )
         t_c = np.asarray(target_cam_m, dtype=float)
         if t_c.shape != (3,) or not np.all(np.isfinite(t_c)):

@@ -491,10 +491,14 @@ def depth_agreement(T_cam_bone: np.ndarray, model: BoneModel, depth_m: np.ndarra
     u, v, z = u[ok], v[ok], z[ok]
     ui, vi = np.floor(u).astype(int), np.floor(v).astype(int)
     inside = (ui >= 1) & (ui < k.width - 1) & (vi >= 1) & (vi < k.height - 1)
-    depth = np.asarray(depth_m)
-    flat, w = depth.ravel(), depth.shape[1]
-    pix = vi[inside] * w + ui[inside]  # flat pixel index
-    z = z[inside]
+    ui, vi, z = ui[inside], vi[inside], z[inside]
+    if not len(z):
+        return 1.0, 0.0
+    # only the block under the samples (and their neighbours) is read from the image
+    c0, r0 = int(ui.min()) - 1, int(vi.min()) - 1
+    block = depth_m[r0:int(vi.max()) + 2, c0:int(ui.max()) + 2]
+    flat, w = np.ravel(block), block.shape[1]
+    pix = (vi - r0) * w + (ui - c0)  # flat pixel index in the block
     d = flat.take(pix)
     valid = d > 0
     if not np.any(valid):

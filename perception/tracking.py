@@ -37,6 +37,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from perception.depth_image import as_depth_image
 from perception.icp import ICP_VARIANTS, IcpTarget
 from perception.model import BoneModel
 from perception.registration import (
@@ -242,6 +243,7 @@ class Tracker:
     def update(self, depth_m: np.ndarray, k: CameraIntrinsics,
                T_world_cam_est: np.ndarray) -> TrackResult:
         t0 = time.perf_counter()
+        depth_m = as_depth_image(depth_m)  # while tracking only the bone's region is read
         T_wc = np.asarray(T_world_cam_est, float)
         if self._T_wb is None:
             return self._reacquire(depth_m, k, T_wc, t0)
@@ -290,7 +292,7 @@ class Tracker:
 
     def _crop(self, depth_m, k, T_cb_pred: np.ndarray, T_wc: np.ndarray) -> np.ndarray:
         corners = self._corners @ T_cb_pred[:3, :3].T + T_cb_pred[:3, 3]
-        pts = backproject_rect(np.asarray(depth_m), k, image_rect(corners, k))
+        pts = backproject_rect(depth_m, k, image_rect(corners, k))
         T_bc = inv_T(T_cb_pred)
         pb = T_bc[:3, :3] @ pts.T + T_bc[:3, 3:]  # (3, N): a row per axis, tested per row
         keep = (pb[0] >= self._lo[0]) & (pb[0] <= self._hi[0])

@@ -291,14 +291,14 @@ class PlannerRun:
         if a.frame_drop and self.fault_rng.random() < a.frame_drop:
             self.dropped_frames += 1
             return None
-        depth = frame.depth_m
+        depth = None  # a whole-image copy, made only when a fault changes pixels
         if a.depth_dropout:
-            depth = depth.copy()
+            depth = frame.depth_m.copy()
             depth[self.fault_rng.random(depth.shape) < a.depth_dropout] = 0.0
         if a.occlude_s is not None and a.occlude_s[0] <= frame.time_s < a.occlude_s[1]:
-            depth = depth.copy()
+            depth = frame.depth_m.copy() if depth is None else depth
             depth[np.isin(self.truth.segmentation(), self.truth.bone_geom_ids())] = 0.0
-        return replace(frame, depth_m=depth) if depth is not frame.depth_m else frame
+        return frame if depth is None else replace(frame, depth=depth)
 
     def _fk(self, q: np.ndarray):
         """The flange state at ``q`` from the robot's own model; the last one is kept, since
@@ -330,7 +330,7 @@ class PlannerRun:
         """Tracking and cone watch on one depth frame (robot knowledge only)."""
         q = self.sim.joint_positions("iiwa")
         T_wc = self._fk(q).T_base_flange @ self.X
-        res = self.tracker.update(frame.depth_m, frame.intrinsics, T_wc)
+        res = self.tracker.update(frame.depth, frame.intrinsics, T_wc)
         self.tracking_ms.append(res.latency_s * 1e3)
         occ = self.args.occlude_s
         hidden = occ is not None and occ[0] <= frame.time_s < occ[1]
@@ -356,7 +356,7 @@ class PlannerRun:
         if self.target_est is None:
             return
         target_cam = np.linalg.inv(T_wc) @ np.append(self.target_est, 1.0)
-        self.last_obs = self.cone.update(frame.time_s, frame.depth_m, frame.rays,
+        self.last_obs = self.cone.update(frame.time_s, frame.depth, frame.rays,
                                          frame.intrinsics, target_cam[:3], T_world_cam=T_wc,
                                          T_cam_bone=self.T_cb)
         if self.last_obs.present and self.detect_time_s is None:

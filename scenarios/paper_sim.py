@@ -636,7 +636,7 @@ class RobotStudy:
                 frames += 1
                 T_cw = np.linalg.inv(T_wc_est)
                 target_cam = T_cw[:3, :3] @ target + T_cw[:3, 3]
-                obs = cone.update(frame.time_s, frame.depth_m, frame.rays, frame.intrinsics,
+                obs = cone.update(frame.time_s, frame.depth, frame.rays, frame.intrinsics,
                                   target_cam, T_world_cam=T_wc_est,
                                   T_cam_bone=T_cw @ self.T_world_bone)
                 if obs.detected and not surface_in:

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from sim.depth import Intrinsics, NoiseModel, XtionNoise, backproject
+from sim.depth import Intrinsics, NoiseModel, NoisyDepth, XtionNoise, backproject
 from sim.gl import INSTALL_HINT, RenderBackendError, require_rendering
 
 RESOLUTIONS = {"640x480": (640, 480), "320x240": (320, 240)}
@@ -24,12 +24,22 @@ def parse_resolution(text: str) -> tuple[int, int]:
 
 @dataclass(frozen=True)
 class DepthFrame:
-    """One depth image as the sensor driver delivers it (no ground truth inside)."""
+    """One depth image as the sensor driver delivers it (no ground truth inside).
+
+    ``depth`` is the (H, W) float32 planar depth [m], 0 = invalid, as perception reads it: a
+    :class:`~sim.depth.NoisyDepth` from :meth:`DepthCamera.render` (the noise model runs on the
+    regions read, ``depth[r0:r1, c0:c1]``) or a plain array. ``depth_m`` is the whole image.
+    """
 
     time_s: float
-    depth_m: np.ndarray  # (H, W) float32 planar depth [m], 0 = invalid
+    depth: NoisyDepth | np.ndarray
     intrinsics: Intrinsics
     rays: np.ndarray  # (H, W, 3) float32, shared, read-only
+
+    @property
+    def depth_m(self) -> np.ndarray:
+        """The whole (H, W) float32 planar depth image [m], 0 = invalid (read-only)."""
+        return np.asarray(self.depth)
 
     def points_cam(self) -> np.ndarray:
         """(N, 3) valid points in the camera frame C [m]."""
@@ -209,11 +219,12 @@ class DepthCamera:
         return depth
 
     def render(self, data: mujoco.MjData) -> DepthFrame:
-        """A sensor frame: clean render, then the noise and validity model."""
+        """A sensor frame: the clean render, with the noise and validity model applied to the
+        pixels that are read (see :class:`~sim.depth.NoisyDepth`)."""
         clean = self.render_clean(data)
         self._last_clean = (float(data.time), clean)
-        depth = self.noise.apply(clean, self.intrinsics)
-        return DepthFrame(float(data.time), depth, self.intrinsics, self.rays)
+        return DepthFrame(float(data.time), self.noise.frame(clean, self.intrinsics),
+                          self.intrinsics, self.rays)
 
     def clean_depth_now(self, data: mujoco.MjData) -> np.ndarray:
         """The noise-free depth [m] of the state ``data`` is in now: the one behind the last

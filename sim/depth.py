@@ -118,23 +118,34 @@ def incidence_cos2(depth_m: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
     cos θ = (z/f) / (|m| |r|) with m = (−z_u, z_v, −a z_u + b z_v − z/f). Squared, no square
     root or arccos is needed for the validity test, which keeps this at a few ms for 640×480.
     """
-    a, b, r2f2 = _ray_terms(intrinsics)
-    f = np.float32(intrinsics.fx)
     z = depth_m.astype(np.float32, copy=False)
-    zc = z[1:-1, 1:-1]
-    zu = z[1:-1, 2:] - z[1:-1, :-2]  # 2 z_u
-    zv = z[2:, 1:-1] - z[:-2, 1:-1]  # 2 z_v
-    m3 = b * zv
-    m3 -= a * zu
-    m3 -= (np.float32(2.0) / f) * zc  # 2 m_3
-    m2 = zu * zu
-    m2 += zv * zv
-    m2 += m3 * m3  # 4 |m|²
-    num = zc * zc
-    num *= np.float32(4.0)  # 4 z²
-    cos2 = np.full(z.shape, np.nan, dtype=np.float32)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        np.divide(num, m2 * r2f2, out=cos2[1:-1, 1:-1])
+    return _incidence_cos2_block(z, intrinsics, 0, z.shape[0], 0, z.shape[1])
+
+
+def _incidence_cos2_block(z: np.ndarray, intrinsics: Intrinsics,
+                          r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+    """:func:`incidence_cos2` of the float32 image ``z`` on rows r0:r1, columns c0:c1 alone
+    (the same floats: every operation is per pixel)."""
+    h, w = z.shape
+    cos2 = np.full((r1 - r0, c1 - c0), np.nan, dtype=np.float32)
+    i0, i1, j0, j1 = max(r0, 1), min(r1, h - 1), max(c0, 1), min(c1, w - 1)  # the interior
+    if i1 > i0 and j1 > j0:
+        a, b, r2f2 = _ray_terms(intrinsics)
+        a, b, r2f2 = a[:, j0 - 1:j1 - 1], b[i0 - 1:i1 - 1], r2f2[i0 - 1:i1 - 1, j0 - 1:j1 - 1]
+        f = np.float32(intrinsics.fx)
+        zc = z[i0:i1, j0:j1]
+        zu = z[i0:i1, j0 + 1:j1 + 1] - z[i0:i1, j0 - 1:j1 - 1]  # 2 z_u
+        zv = z[i0 + 1:i1 + 1, j0:j1] - z[i0 - 1:i1 - 1, j0:j1]  # 2 z_v
+        m3 = b * zv
+        m3 -= a * zu
+        m3 -= (np.float32(2.0) / f) * zc  # 2 m_3
+        m2 = zu * zu
+        m2 += zv * zv
+        m2 += m3 * m3  # 4 |m|²
+        num = zc * zc
+        num *= np.float32(4.0)  # 4 z²
+        with np.errstate(invalid="ignore", divide="ignore"):
+            np.divide(num, m2 * r2f2, out=cos2[i0 - r0:i1 - r0, j0 - c0:j1 - c0])
     np.minimum(cos2, np.float32(1.0), out=cos2)
     return cos2
 
@@ -197,6 +208,137 @@ def _angular_table() -> np.ndarray:
     return (theta**2 / (np.pi / 2 - theta) ** 2).astype(np.float32)
 
 
+def _sigma_block(p: XtionNoise, z: np.ndarray, intrinsics: Intrinsics,
+                 r0: int, r1: int, c0: int, c1: int) -> tuple[np.ndarray | None, np.ndarray]:
+    """(σ_z [m] float32 or None with the noise off, the pixels that read invalid) on rows
+    r0:r1, columns c0:c1 of the clean float32 image ``z`` [m]; see
+    :meth:`NoiseModel.sigma_image`. Every step is per pixel (the incidence reads the block's
+    one-pixel rim), so a block holds the floats of the same pixels of the whole image."""
+    f32 = np.float32
+    h, w = z.shape
+    zb = z[r0:r1, c0:c1]
+    invalid = zb < f32(p.range_min_m)
+    invalid |= zb > f32(p.range_max_m)
+    if not p.enabled:
+        return None, invalid
+    cos2 = _incidence_cos2_block(z, intrinsics, r0, r1, c0, c1)
+    # no gradient on the image's border: no angular term there, never grazing
+    for on_border, edge in ((r0 == 0, np.s_[0]), (r1 == h, np.s_[-1]),
+                            (c0 == 0, np.s_[:, 0]), (c1 == w, np.s_[:, -1])):
+        if on_border and cos2.size:
+            cos2[edge] = 1.0
+    with np.errstate(invalid="ignore"):
+        invalid |= cos2 < f32(math.cos(math.radians(p.grazing_max_deg)) ** 2)
+    with np.errstate(invalid="ignore"):  # NaN only where z = 0 (invalid anyway)
+        idx = np.multiply(cos2, f32(_ANGULAR_BINS), out=cos2).astype(np.intp)
+    np.clip(idx, 0, _ANGULAR_BINS - 1, out=idx)
+    zs = np.maximum(zb, f32(1e-6))
+    sigma = np.take(_angular_table(), idx)
+    sigma *= f32(p.angular_coef_m)
+    sigma /= np.sqrt(zs, out=zs)
+    dz = zb - f32(p.z_ref_m)
+    dz *= dz
+    dz *= f32(p.sigma_quad_m_per_m2)
+    sigma += dz
+    sigma += f32(p.sigma_base_m)
+    return sigma, invalid
+
+
+class NoisyDepth:
+    """One sensor frame's planar depth [m], (H, W) float32, 0 = invalid: a clean render with
+    :class:`XtionNoise` applied to the pixels that are read, when they are first read.
+
+    The frame's Gaussian draws are taken when it is made (:meth:`NoiseModel.frame`), so any
+    region holds the floats the whole image holds (bit for bit, tested), and later frames draw
+    the same numbers whatever was read of this one. A reader that needs a part of the image
+    pays for that part: the lab's tracker and cone watch read about 4 % and 6 % of a 640×480
+    frame (the noise of a whole frame takes 4-9 ms there).
+
+    ``image[r0:r1, c0:c1]`` (unit steps) is a read-only view of a region; ``np.asarray(image)``
+    the whole image, read-only; any other index reads the whole image first.
+    """
+
+    __slots__ = ("_clean", "_draws", "_params", "_k", "_out", "_done", "_whole")
+
+    def __init__(self, clean_m: np.ndarray, draws: np.ndarray | None, params: XtionNoise,
+                 intrinsics: Intrinsics) -> None:
+        self._clean = clean_m
+        self._draws = draws  # (H, W) uint16 indices into the normal quantiles; None: no noise
+        self._params = params
+        self._k = intrinsics
+        self._out = np.empty_like(clean_m)
+        self._done: list[tuple[int, int, int, int]] = []  # regions computed (r0, r1, c0, c1)
+        self._whole = False
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self._clean.shape
+
+    ndim = 2
+    dtype = np.dtype(np.float32)
+
+    @property
+    def size(self) -> int:
+        return self._clean.size
+
+    @property
+    def computed_fraction(self) -> float:
+        """The share of the pixels the noise model has run on so far [0-1] (a diagnostic)."""
+        if self._whole:
+            return 1.0
+        done = np.zeros(self._clean.shape, dtype=bool)
+        for r0, r1, c0, c1 in self._done:
+            done[r0:r1, c0:c1] = True
+        return float(done.mean())
+
+    def region(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+        """Rows r0:r1, columns c0:c1 (clipped to the image) as a read-only view [m]."""
+        h, w = self._clean.shape
+        r0, r1 = min(max(r0, 0), h), min(max(r1, 0), h)
+        c0, c1 = min(max(c0, 0), w), min(max(c1, 0), w)
+        r1, c1 = max(r0, r1), max(c0, c1)
+        if not self._whole and r1 > r0 and c1 > c0 and not any(
+                a <= r0 and r1 <= b and c <= c0 and c1 <= d for a, b, c, d in self._done):
+            self._fill(r0, r1, c0, c1)
+            self._done.append((r0, r1, c0, c1))
+        view = self._out[r0:r1, c0:c1].view()
+        view.flags.writeable = False
+        return view
+
+    def _fill(self, r0: int, r1: int, c0: int, c1: int) -> None:
+        sigma, invalid = _sigma_block(self._params, self._clean, self._k, r0, r1, c0, c1)
+        out = self._out[r0:r1, c0:c1]
+        if sigma is None:
+            out[...] = self._clean[r0:r1, c0:c1]
+        else:
+            sigma *= np.take(_normal_quantiles(), self._draws[r0:r1, c0:c1])
+            np.add(self._clean[r0:r1, c0:c1], sigma, out=out)
+        out[invalid] = 0.0
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        if not self._whole:
+            h, w = self._clean.shape
+            self._fill(0, h, 0, w)
+            self._whole = True
+        out = self._out.view()
+        out.flags.writeable = False
+        if dtype is not None and np.dtype(dtype) != out.dtype:
+            return out.astype(dtype)
+        return out.copy() if copy else out
+
+    def __getitem__(self, key):
+        if (isinstance(key, tuple) and len(key) == 2
+                and all(isinstance(s, slice) and s.step in (None, 1) for s in key)):
+            h, w = self._clean.shape
+            (r0, r1, _), (c0, c1, _) = key[0].indices(h), key[1].indices(w)
+            return self.region(r0, r1, c0, c1)
+        return np.asarray(self)[key]
+
+    def __repr__(self) -> str:
+        h, w = self._clean.shape
+        return f"NoisyDepth({w}x{h}, noise {'on' if self._draws is not None else 'off'})"
+
+
 @dataclass
 class NoiseModel:
     """Applies :class:`XtionNoise` to a clean depth image with a seeded generator.
@@ -217,48 +359,30 @@ class NoiseModel:
         self.seed = seed
         self._bits = np.random.SFC64(seed)
 
+    def _draws(self, shape: tuple[int, ...]) -> np.ndarray:
+        """The next ``shape`` 16-bit uniform draws (indices into the normal quantiles)."""
+        n = math.prod(shape)
+        return self._bits.random_raw(-(-n // 4)).view(np.uint16)[:n].reshape(shape)
+
     def standard_normal(self, shape: tuple[int, ...]) -> np.ndarray:
         """float32 N(0, 1) draws of ``shape`` from this model's generator (see module note)."""
-        n = math.prod(shape)
-        raw = self._bits.random_raw(-(-n // 4)).view(np.uint16)[:n]
-        return np.take(_normal_quantiles(), raw).reshape(shape)
+        return np.take(_normal_quantiles(), self._draws(shape))
+
+    def frame(self, depth_m: np.ndarray, intrinsics: Intrinsics) -> NoisyDepth:
+        """The noisy image of a clean planar depth image [m], computed where it is read (see
+        :class:`NoisyDepth`); this frame's draws are taken from the generator now. The clean
+        image is kept, not copied: it must not change afterwards."""
+        z = depth_m.astype(np.float32, copy=False)
+        draws = self._draws(z.shape) if self.params.enabled else None
+        return NoisyDepth(z, draws, self.params, intrinsics)
 
     def apply(self, depth_m: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
         """Return a new noisy depth image: range gating always, noise and grazing if enabled."""
-        z = depth_m.astype(np.float32, copy=True)
-        sigma, invalid = self.sigma_image(z, intrinsics)
-        if sigma is not None:
-            sigma *= self.standard_normal(z.shape)
-            z += sigma
-        z[invalid] = 0.0
-        return z
+        return np.array(self.frame(depth_m, intrinsics), copy=True)
 
     def sigma_image(self, depth_m: np.ndarray, intrinsics: Intrinsics
                     ) -> tuple[np.ndarray | None, np.ndarray]:
         """(σ_z per pixel [m] float32, or None with the noise off; the pixels that read
         invalid) for a clean planar depth image [m]."""
-        p = self.params
-        f32 = np.float32
         z = depth_m.astype(np.float32, copy=False)
-        invalid = z < f32(p.range_min_m)
-        invalid |= z > f32(p.range_max_m)
-        sigma = None
-        if p.enabled:
-            cos2 = incidence_cos2(z, intrinsics)
-            for edge in (cos2[0], cos2[-1], cos2[:, 0], cos2[:, -1]):
-                edge[...] = 1.0  # no gradient on the border: no angular term, never grazing
-            with np.errstate(invalid="ignore"):
-                invalid |= cos2 < f32(math.cos(math.radians(p.grazing_max_deg)) ** 2)
-            with np.errstate(invalid="ignore"):  # NaN only where z = 0 (invalid anyway)
-                idx = np.multiply(cos2, f32(_ANGULAR_BINS), out=cos2).astype(np.intp)
-            np.clip(idx, 0, _ANGULAR_BINS - 1, out=idx)
-            zs = np.maximum(z, f32(1e-6))
-            sigma = np.take(_angular_table(), idx)
-            sigma *= f32(p.angular_coef_m)
-            sigma /= np.sqrt(zs, out=zs)
-            dz = z - f32(p.z_ref_m)
-            dz *= dz
-            dz *= f32(p.sigma_quad_m_per_m2)
-            sigma += dz
-            sigma += f32(p.sigma_base_m)
-        return sigma, invalid
+        return _sigma_block(self.params, z, intrinsics, 0, z.shape[0], 0, z.shape[1])

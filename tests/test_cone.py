@@ -261,6 +261,23 @@ def test_rendered_sphere_in_the_cone_is_found_outside_ignored(lab):
                 truth, angle_deg))) == pytest.approx(0.02, abs=2e-3)
 
 
+def test_the_watch_reads_only_its_block_of_a_noisy_frame(lab):
+    s, truth, scene, table = lab
+    T_wc, target_cam, T_cb = _watch_inputs(truth)
+    frame = _render_with_obstacle(s, truth, truth.target_world_m + 0.25 * _direction(truth, 5.0))
+    obs = [ConeWatch(bone_points_m=scene.bone_mesh.vertices_m, table_plane_world=table).update(
+        frame.time_s, depth, frame.rays, frame.intrinsics, target_cam, T_world_cam=T_wc,
+        T_cam_bone=T_cb) for depth in (frame.depth, np.array(frame.depth_m))]
+    assert 0.0 < frame.depth.computed_fraction == 1.0  # depth_m read it all, after the watch
+    lazy, whole = obs
+    assert lazy.detected and lazy.n_points == whole.n_points > 50
+    np.testing.assert_array_equal(lazy.nearest_point_m, whole.nearest_point_m)
+    again = _render_with_obstacle(s, truth, truth.target_world_m + 0.25 * _direction(truth, 5.0))
+    ConeWatch().update(again.time_s, again.depth, again.rays, again.intrinsics, target_cam,
+                       T_world_cam=T_wc)
+    assert 0.01 < again.depth.computed_fraction < 0.15  # its block: 6 % in the lab
+
+
 def test_bone_and_table_are_not_obstacles_but_are_seen_without_their_models(lab):
     s, truth, scene, table = lab
     T_wc, target_cam, T_cb = _watch_inputs(truth)
@@ -289,7 +306,7 @@ def test_speckle_noise_alone_never_raises_an_obstacle(lab):
     w = ConeWatch(bone_points_m=scene.bone_mesh.vertices_m, table_plane_world=table)
     worst = 0
     for i in range(300):
-        depth = noise.apply(clean, frame.intrinsics)
+        depth = noise.frame(clean, frame.intrinsics)  # noised where the watch reads it
         obs = w.update(i / 30.0, depth, frame.rays, frame.intrinsics, target_cam,
                        T_world_cam=T_wc, T_cam_bone=T_cb)
         worst = max(worst, obs.n_points)

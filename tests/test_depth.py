@@ -211,3 +211,61 @@ def test_noise_model_reseed_restarts_sequence():
     a = nm.apply(d, k)
     nm.reseed(5)
     assert np.array_equal(a, nm.apply(d, k))
+
+
+def _bumpy_depth(h: int = 48, w: int = 64) -> np.ndarray:
+    """Clean depth [m] with slopes steep enough to graze, and too near, missing and too far."""
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    z = 1.3 + 0.5 * np.sin(u / 3.0) * np.cos(v / 5.0) + 0.01 * u
+    z[5:9, 10:20] = 0.5  # nearer than the sensor's range
+    z[30:, 50:] = 0.0  # no return
+    z[::7, ::11] = 4.0  # beyond the range
+    return z.astype(np.float32)
+
+
+def test_noisy_depth_regions_hold_the_whole_images_floats():
+    k = Intrinsics.from_fovy(45, 64, 48)
+    clean = _bumpy_depth()
+    whole = NoiseModel(XtionNoise(), seed=3).apply(clean, k)
+    assert (whole == 0).mean() > 0.1 and np.count_nonzero(whole != clean) > 0.8 * whole.size
+    rng = np.random.default_rng(0)
+    for _trial in range(20):  # every read order, overlaps, borders, one pixel, empty
+        img = NoiseModel(XtionNoise(), seed=3).frame(clean, k)
+        for _ in range(6):
+            r0, r1 = sorted(rng.integers(0, 49, 2))
+            c0, c1 = sorted(rng.integers(0, 65, 2))
+            np.testing.assert_array_equal(img[r0:r1, c0:c1], whole[r0:r1, c0:c1])
+        np.testing.assert_array_equal(img[0:1, 63:64], whole[0:1, 63:64])
+        np.testing.assert_array_equal(np.asarray(img), whole)
+    off = NoiseModel(CLEAN, seed=3).frame(clean, k)
+    np.testing.assert_array_equal(off[10:20, 5:40], clean[10:20, 5:40])
+
+
+def test_later_frames_do_not_depend_on_what_was_read():
+    k = Intrinsics.from_fovy(45, 64, 48)
+    clean = _bumpy_depth()
+    a, b = NoiseModel(XtionNoise(), seed=8), NoiseModel(XtionNoise(), seed=8)
+    a.frame(clean, k)  # nothing read
+    np.asarray(b.frame(clean, k))  # all read
+    np.testing.assert_array_equal(np.asarray(a.frame(clean, k)), np.asarray(b.frame(clean, k)))
+
+
+def test_noisy_depth_reads_like_a_read_only_array():
+    k = Intrinsics.from_fovy(45, 64, 48)
+    clean = _bumpy_depth()
+    whole = NoiseModel(XtionNoise(), seed=1).apply(clean, k)
+    img = NoiseModel(XtionNoise(), seed=1).frame(clean, k)
+    assert (img.shape, img.ndim, img.dtype, img.size) == ((48, 64), 2, np.float32, 3072)
+    block = img[4:12, -20:]
+    assert img.computed_fraction == pytest.approx(8 * 20 / 3072)
+    with pytest.raises(ValueError, match="read-only"):
+        block[0, 0] = 1.0
+    np.testing.assert_array_equal(img[::2, 3], whole[::2, 3])  # any other index: whole image
+    assert img.computed_fraction == 1.0
+    np.testing.assert_array_equal(img[whole > 1.0], whole[whole > 1.0])
+    assert not np.asarray(img).flags.writeable
+    copy = np.array(img)
+    copy[0, 0] = 7.0
+    assert img[0:1, 0:1][0, 0] == whole[0, 0] and np.asarray(img, dtype=np.float64).dtype == float
+    assert img[40:99, -5:0].shape == (8, 0)  # clipped like an array's slice
+    assert repr(img) == "NoisyDepth(64x48, noise on)"

@@ -114,6 +114,28 @@ def test_icp_matches_against_the_camera_facing_samples_with_the_same_result(lab)
         assert tre_m(lab.model.vertices_m, a.T_cam_bone, b.T_cam_bone) < 5e-5  # 0.05 mm
 
 
+def test_tracking_reads_only_the_bones_region_of_a_noisy_frame(lab):
+    trk = Tracker(lab.model, lab.roi, lab.table)
+    lab.placer.place(0, 0, 0, 0, 0)
+    f = lab.sim.camera.render(lab.sim.data)
+    assert trk.update(f.depth, f.intrinsics, lab.truth.T_world_cam).reacquired
+    assert f.depth.computed_fraction == 1.0  # the global registration reads the whole image
+    for i in range(1, 4):
+        lab.placer.place(0.003 * i, 0.0, 1.0 * i, 0, 0)
+        f = lab.sim.camera.render(lab.sim.data)
+        # one step from the same state (two trackers would differ by Open3D's 1e-16 in the
+        # global registration) on the frame as it comes and on the whole image
+        pred = trk.predicted_world()
+        lazy = trk._step(f.depth, f.intrinsics, lab.truth.T_world_cam, pred)
+        seen = f.depth.computed_fraction
+        whole = trk._step(np.array(f.depth_m), f.intrinsics, lab.truth.T_world_cam, pred)
+        assert lazy.T_cam_bone is not None
+        np.testing.assert_array_equal(lazy.T_cam_bone, whole.T_cam_bone)
+        assert lazy.verification == whole.verification
+        assert 0.005 < seen < 0.1, (i, seen)  # the bone's rectangle: 2.5 % here, 4 % in the lab
+        assert trk.update(f.depth, f.intrinsics, lab.truth.T_world_cam).tracking
+
+
 def test_reports_loss_when_hidden_and_reacquires(lab):
     trk = Tracker(lab.model, lab.roi, lab.table)
     lab.placer.place(0.01, 0.0, 30, 0, 0)
