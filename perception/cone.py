@@ -268,6 +268,22 @@ def cone_mask(
     return inside & (norm_b2 < dist_a * dist_a) & (norm_b2 > 0.0)
 
 
+def cone_exit_depth_m(cos_psi: np.ndarray, inv_ray_norm: np.ndarray, dist_m: float,
+                      half_angle_rad: float) -> np.ndarray:
+    """Planar depth [m] at which each pixel's ray leaves the cone seen from its base: the
+    camera on the axis, ``dist_m`` from the apex, half-angle ``half_angle_rad``.
+
+    A ray at ψ from the axis (``cos_psi``) leaves through the side at the range
+    |t| sin h / sin(ψ + h) (law of sines in camera, apex, exit point); planar depth is range
+    over the ray's length |r| (``inv_ray_norm`` = 1/|r|). Points of the ray nearer than that
+    are inside the cone's angle, farther ones are not (float32, like the inputs)."""
+    f32 = np.float32
+    sin_psi = np.sqrt(np.maximum(f32(1.0) - cos_psi * cos_psi, f32(0.0)))
+    sin_sum = sin_psi * f32(math.cos(half_angle_rad)) + cos_psi * f32(math.sin(half_angle_rad))
+    with np.errstate(divide="ignore"):
+        return f32(dist_m * math.sin(half_angle_rad)) * inv_ray_norm / sin_sum
+
+
 def line_of_sight_distance_m(
     points_m: np.ndarray, target_m: np.ndarray, a_m: np.ndarray
 ) -> np.ndarray:
@@ -455,10 +471,16 @@ class ConeWatch:
         if d_blk.size:
             t_hat = (t_c / dist).astype(np.float32)
             inv_norm = self._inverse_ray_norms(rays)[r0:r1, c0:c1]
-            disc = (ray_blk @ t_hat) * inv_norm >= np.float32(math.cos(phi))
+            cos_psi = (ray_blk @ t_hat) * inv_norm  # ψ: the pixel's ray against the axis
+            disc = cos_psi >= np.float32(math.cos(phi))
+            valid = disc & (d_blk > 0.0)
+            # Pixels deeper than where their ray leaves the cone (most: the bone and the table
+            # behind the apex) cannot be inside; the margin leaves borderline ones to the exact
+            # test below, so it keeps the same points.
+            valid &= d_blk < cone_exit_depth_m(cos_psi, inv_norm, dist, half) * np.float32(
+                1.0 + 1e-3)
         else:
-            disc = np.zeros(d_blk.shape, dtype=bool)
-        valid = disc & (d_blk > 0.0)
+            disc = valid = np.zeros(d_blk.shape, dtype=bool)
         pts_c = ray_blk[valid] * d_blk[valid][:, None]
 
         # 2. obstacle points: inside the cone, not bone, not table
@@ -566,6 +588,7 @@ __all__ = [
     "ConeObservation",
     "ConeWatch",
     "ConeWatchConfig",
+    "cone_exit_depth_m",
     "cone_mask",
     "direction_disc_roi",
     "line_of_sight_distance_m",

@@ -12,6 +12,7 @@ from perception.cone import (
     AlphaBetaFilter,
     ConeWatch,
     ConeWatchConfig,
+    cone_exit_depth_m,
     cone_mask,
     direction_disc_roi,
     line_of_sight_distance_m,
@@ -58,6 +59,28 @@ def test_cone_mask_follows_the_definition():
                                   [True, False, False, True, False])
     d = line_of_sight_distance_m(pts[:1], TARGET_CAM, a)
     assert d[0] == pytest.approx(0.25 * math.sin(math.radians(14.9)), rel=1e-12)
+
+
+def test_rays_leave_the_cone_at_the_exit_depth():
+    """Against cone_mask on 200,000 random points seen from the camera at the origin."""
+    rng = np.random.default_rng(3)
+    half = math.radians(15.0)
+    for target in (TARGET_CAM, np.array([0.2, -0.1, -0.9])):
+        dist = float(np.linalg.norm(target))
+        rays = np.column_stack([rng.uniform(-0.5, 0.5, (200_000, 2)), -np.ones(200_000)])
+        depth = rng.uniform(0.05, 1.2, 200_000) * dist
+        pts = (rays * depth[:, None]).astype(np.float32)
+        inside = cone_mask(pts, target.astype(np.float32), -target, half)
+        inv_norm = (1.0 / np.linalg.norm(rays, axis=1)).astype(np.float32)
+        cos_psi = (rays.astype(np.float32) @ (target / dist).astype(np.float32)) * inv_norm
+        exit_m = cone_exit_depth_m(cos_psi, inv_norm, dist, half)
+        assert exit_m.dtype == np.float32 and 1_000 < inside.sum() < 100_000
+        assert np.all(depth[inside] < exit_m[inside] * (1 + 1e-5))  # nothing inside is beyond
+        # and what is nearer lies inside the angle: inside, if within |b| < |a| of the apex
+        in_sphere = np.sum((pts - target) ** 2, axis=1) < dist**2 * (1 - 1e-5)
+        near = (depth < exit_m * (1 - 1e-5)) & in_sphere
+        assert near.sum() > 0.9 * inside.sum()
+        assert np.all(inside[near])
 
 
 def test_visible_disc_and_its_image_block_cover_the_cone_beyond_the_near_limit():
