@@ -1008,8 +1008,9 @@ class CameraStream:
     """Records depth frames at a limited rate, so long runs stay small.
 
     Perception sees every 30 Hz frame; the recording keeps one every ``1/rate_hz`` s, with the
-    depth image downsampled 2x above 320 px width and at most ``max_points`` cloud points: a
-    640x480 frame costs about 0.3 MB instead of 1.8 MB.
+    depth image downsampled 2x above 320 px width and at most ``max_points`` cloud points, from
+    the pixels of that image: a 640x480 frame costs about 0.3 MB instead of 1.8 MB. Only those
+    pixels are read, so the sensor's noise model runs on a quarter of a 640x480 frame.
     """
 
     def __init__(self, rec: Recorder, rate_hz: float = 10.0, max_points: int = 10_000) -> None:
@@ -1019,13 +1020,14 @@ class CameraStream:
         self._next_s = -math.inf
 
     def maybe_log(self, sim_time_s: float, T_world_cam: np.ndarray, frame) -> bool:
-        """Log ``frame`` (a sim DepthFrame: depth_m, intrinsics, points_cam()) if it is due."""
+        """Log ``frame`` (a sim DepthFrame: depth, intrinsics, points_cam) if it is due."""
         if sim_time_s + 1e-9 < self._next_s:
             return False
         self._next_s = max(self._next_s + self.period_s, sim_time_s) \
             if math.isfinite(self._next_s) else sim_time_s + self.period_s
         k = frame.intrinsics
-        self.rec.log_camera(sim_time_s, T_world_cam, k.width, k.height, k.fovy_deg,
-                            frame.depth_m, frame.points_cam(), max_points=self.max_points,
-                            depth_downsample=2 if k.width > 320 else 1)
+        s = 2 if k.width > 320 else 1
+        depth = frame.depth[::s, ::s]
+        self.rec.log_camera(sim_time_s, T_world_cam, depth.shape[1], depth.shape[0], k.fovy_deg,
+                            depth, frame.points_cam(step=s), max_points=self.max_points)
         return True

@@ -41,9 +41,10 @@ class DepthFrame:
         """The whole (H, W) float32 planar depth image [m], 0 = invalid (read-only)."""
         return np.asarray(self.depth)
 
-    def points_cam(self) -> np.ndarray:
-        """(N, 3) valid points in the camera frame C [m]."""
-        return backproject(self.depth_m, self.rays)
+    def points_cam(self, step: int = 1) -> np.ndarray:
+        """(N, 3) valid points in the camera frame C [m]; of every ``step``-th pixel in both
+        directions only (only those are read)."""
+        return backproject(self.depth[::step, ::step], self.rays[::step, ::step])
 
     def points_organized(self) -> np.ndarray:
         """(H, W, 3) points in C [m], NaN where invalid."""

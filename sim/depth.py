@@ -119,23 +119,42 @@ def incidence_cos2(depth_m: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
     root or arccos is needed for the validity test, which keeps this at a few ms for 640×480.
     """
     z = depth_m.astype(np.float32, copy=False)
-    return _incidence_cos2_block(z, intrinsics, 0, z.shape[0], 0, z.shape[1])
+    return _incidence_cos2_block(z, intrinsics, slice(0, z.shape[0]), slice(0, z.shape[1]))
 
 
-def _incidence_cos2_block(z: np.ndarray, intrinsics: Intrinsics,
-                          r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
-    """:func:`incidence_cos2` of the float32 image ``z`` on rows r0:r1, columns c0:c1 alone
-    (the same floats: every operation is per pixel)."""
+def _pixel_range(s: slice, n: int) -> tuple[int, int, int, int, int]:
+    """A slice over ``n`` pixels (positive step) as (start, step, count, lo, hi): its pixels
+    ``lo:hi`` (counted along the slice) are off the image's one-pixel border."""
+    start, stop, step = s.indices(n)
+    count = len(range(start, stop, step))
+    lo = 1 if start == 0 else 0
+    hi = count - 1 if count and start + (count - 1) * step == n - 1 else count
+    return start, step, count, lo, max(lo, hi)
+
+
+def _incidence_cos2_block(z: np.ndarray, intrinsics: Intrinsics, rows: slice,
+                          cols: slice) -> np.ndarray:
+    """:func:`incidence_cos2` of the float32 image ``z`` on the pixels ``z[rows, cols]`` alone
+    (slices with positive steps; the same floats: every operation is per pixel and reads the
+    pixel's own four neighbours)."""
     h, w = z.shape
-    cos2 = np.full((r1 - r0, c1 - c0), np.nan, dtype=np.float32)
-    i0, i1, j0, j1 = max(r0, 1), min(r1, h - 1), max(c0, 1), min(c1, w - 1)  # the interior
+    r0, rk, nr, i0, i1 = _pixel_range(rows, h)
+    c0, ck, nc, j0, j1 = _pixel_range(cols, w)
+    cos2 = np.full((nr, nc), np.nan, dtype=np.float32)
     if i1 > i0 and j1 > j0:
-        a, b, r2f2 = _ray_terms(intrinsics)
-        a, b, r2f2 = a[:, j0 - 1:j1 - 1], b[i0 - 1:i1 - 1], r2f2[i0 - 1:i1 - 1, j0 - 1:j1 - 1]
+        # the interior pixels, as image slices: centre, and shifted by one pixel each way
+        u0, v0 = r0 + i0 * rk, c0 + j0 * ck
+        u1, v1 = r0 + (i1 - 1) * rk + 1, c0 + (j1 - 1) * ck + 1
+
+        def at(dr: int, dc: int) -> tuple[slice, slice]:
+            return slice(u0 + dr, u1 + dr, rk), slice(v0 + dc, v1 + dc, ck)
+
+        a, b, r2f2 = _ray_terms(intrinsics)  # over the interior: index - 1
+        a, b, r2f2 = a[:, at(-1, -1)[1]], b[at(-1, -1)[0]], r2f2[at(-1, -1)]
         f = np.float32(intrinsics.fx)
-        zc = z[i0:i1, j0:j1]
-        zu = z[i0:i1, j0 + 1:j1 + 1] - z[i0:i1, j0 - 1:j1 - 1]  # 2 z_u
-        zv = z[i0 + 1:i1 + 1, j0:j1] - z[i0 - 1:i1 - 1, j0:j1]  # 2 z_v
+        zc = z[at(0, 0)]
+        zu = z[at(0, 1)] - z[at(0, -1)]  # 2 z_u
+        zv = z[at(1, 0)] - z[at(-1, 0)]  # 2 z_v
         m3 = b * zv
         m3 -= a * zu
         m3 -= (np.float32(2.0) / f) * zc  # 2 m_3
@@ -145,7 +164,7 @@ def _incidence_cos2_block(z: np.ndarray, intrinsics: Intrinsics,
         num = zc * zc
         num *= np.float32(4.0)  # 4 z²
         with np.errstate(invalid="ignore", divide="ignore"):
-            np.divide(num, m2 * r2f2, out=cos2[i0 - r0:i1 - r0, j0 - c0:j1 - c0])
+            np.divide(num, m2 * r2f2, out=cos2[i0:i1, j0:j1])
     np.minimum(cos2, np.float32(1.0), out=cos2)
     return cos2
 
@@ -208,25 +227,27 @@ def _angular_table() -> np.ndarray:
     return (theta**2 / (np.pi / 2 - theta) ** 2).astype(np.float32)
 
 
-def _sigma_block(p: XtionNoise, z: np.ndarray, intrinsics: Intrinsics,
-                 r0: int, r1: int, c0: int, c1: int) -> tuple[np.ndarray | None, np.ndarray]:
-    """(σ_z [m] float32 or None with the noise off, the pixels that read invalid) on rows
-    r0:r1, columns c0:c1 of the clean float32 image ``z`` [m]; see
-    :meth:`NoiseModel.sigma_image`. Every step is per pixel (the incidence reads the block's
-    one-pixel rim), so a block holds the floats of the same pixels of the whole image."""
+def _sigma_block(p: XtionNoise, z: np.ndarray, intrinsics: Intrinsics, rows: slice,
+                 cols: slice) -> tuple[np.ndarray | None, np.ndarray]:
+    """(σ_z [m] float32 or None with the noise off, the pixels that read invalid) on the
+    pixels ``z[rows, cols]`` of the clean float32 image ``z`` [m]; see
+    :meth:`NoiseModel.sigma_image`. Every step is per pixel (the incidence reads each pixel's
+    neighbours), so a block holds the floats of the same pixels of the whole image."""
     f32 = np.float32
     h, w = z.shape
-    zb = z[r0:r1, c0:c1]
+    zb = z[rows, cols]
     invalid = zb < f32(p.range_min_m)
     invalid |= zb > f32(p.range_max_m)
     if not p.enabled:
         return None, invalid
-    cos2 = _incidence_cos2_block(z, intrinsics, r0, r1, c0, c1)
+    cos2 = _incidence_cos2_block(z, intrinsics, rows, cols)
     # no gradient on the image's border: no angular term there, never grazing
-    for on_border, edge in ((r0 == 0, np.s_[0]), (r1 == h, np.s_[-1]),
-                            (c0 == 0, np.s_[:, 0]), (c1 == w, np.s_[:, -1])):
-        if on_border and cos2.size:
-            cos2[edge] = 1.0
+    (_, _, nr, i0, i1), (_, _, nc, j0, j1) = _pixel_range(rows, h), _pixel_range(cols, w)
+    if cos2.size:
+        for on_border, edge in ((i0 == 1, np.s_[0]), (i1 == nr - 1, np.s_[-1]),
+                                (j0 == 1, np.s_[:, 0]), (j1 == nc - 1, np.s_[:, -1])):
+            if on_border:
+                cos2[edge] = 1.0
     with np.errstate(invalid="ignore"):
         invalid |= cos2 < f32(math.cos(math.radians(p.grazing_max_deg)) ** 2)
     with np.errstate(invalid="ignore"):  # NaN only where z = 0 (invalid anyway)
@@ -252,10 +273,11 @@ class NoisyDepth:
     region holds the floats the whole image holds (bit for bit, tested), and later frames draw
     the same numbers whatever was read of this one. A reader that needs a part of the image
     pays for that part: the lab's tracker and cone watch read about 4 % and 6 % of a 640×480
-    frame (the noise of a whole frame takes 4-9 ms there).
+    frame (the noise of a whole frame takes 4-9 ms there), its recording every other pixel.
 
-    ``image[r0:r1, c0:c1]`` (unit steps) is a read-only view of a region; ``np.asarray(image)``
-    the whole image, read-only; any other index reads the whole image first.
+    ``image[r0:r1:k, c0:c1:l]`` (positive steps) is a read-only view of those pixels;
+    ``np.asarray(image)`` the whole image, read-only; any other index reads the whole image
+    first.
     """
 
     __slots__ = ("_clean", "_draws", "_params", "_k", "_out", "_done", "_whole")
@@ -267,7 +289,7 @@ class NoisyDepth:
         self._params = params
         self._k = intrinsics
         self._out = np.empty_like(clean_m)
-        self._done: list[tuple[int, int, int, int]] = []  # regions computed (r0, r1, c0, c1)
+        self._done: list[tuple[range, range]] = []  # the (rows, columns) computed
         self._whole = False
 
     @property
@@ -287,38 +309,38 @@ class NoisyDepth:
         if self._whole:
             return 1.0
         done = np.zeros(self._clean.shape, dtype=bool)
-        for r0, r1, c0, c1 in self._done:
-            done[r0:r1, c0:c1] = True
+        for rows, cols in self._done:
+            done[_as_slice(rows), _as_slice(cols)] = True
         return float(done.mean())
 
-    def region(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
-        """Rows r0:r1, columns c0:c1 (clipped to the image) as a read-only view [m]."""
+    def region(self, rows: slice, cols: slice) -> np.ndarray:
+        """The pixels ``[rows, cols]`` (slices with positive steps, clipped to the image like
+        an array's) as a read-only view [m]."""
         h, w = self._clean.shape
-        r0, r1 = min(max(r0, 0), h), min(max(r1, 0), h)
-        c0, c1 = min(max(c0, 0), w), min(max(c1, 0), w)
-        r1, c1 = max(r0, r1), max(c0, c1)
-        if not self._whole and r1 > r0 and c1 > c0 and not any(
-                a <= r0 and r1 <= b and c <= c0 and c1 <= d for a, b, c, d in self._done):
-            self._fill(r0, r1, c0, c1)
-            self._done.append((r0, r1, c0, c1))
-        view = self._out[r0:r1, c0:c1].view()
+        if (rows.step or 1) < 1 or (cols.step or 1) < 1:
+            raise ValueError(f"NoisyDepth regions need positive steps, got {rows}, {cols}")
+        rr, cc = range(*rows.indices(h)), range(*cols.indices(w))
+        if not self._whole and len(rr) and len(cc) and not any(
+                _covers(r, rr) and _covers(c, cc) for r, c in self._done):
+            self._fill(_as_slice(rr), _as_slice(cc))
+            self._done.append((rr, cc))
+        view = self._out[_as_slice(rr), _as_slice(cc)].view()
         view.flags.writeable = False
         return view
 
-    def _fill(self, r0: int, r1: int, c0: int, c1: int) -> None:
-        sigma, invalid = _sigma_block(self._params, self._clean, self._k, r0, r1, c0, c1)
-        out = self._out[r0:r1, c0:c1]
+    def _fill(self, rows: slice, cols: slice) -> None:
+        sigma, invalid = _sigma_block(self._params, self._clean, self._k, rows, cols)
+        out = self._out[rows, cols]
         if sigma is None:
-            out[...] = self._clean[r0:r1, c0:c1]
+            out[...] = self._clean[rows, cols]
         else:
-            sigma *= np.take(_normal_quantiles(), self._draws[r0:r1, c0:c1])
-            np.add(self._clean[r0:r1, c0:c1], sigma, out=out)
+            sigma *= np.take(_normal_quantiles(), self._draws[rows, cols])
+            np.add(self._clean[rows, cols], sigma, out=out)
         out[invalid] = 0.0
 
     def __array__(self, dtype=None, copy=None) -> np.ndarray:
         if not self._whole:
-            h, w = self._clean.shape
-            self._fill(0, h, 0, w)
+            self._fill(slice(None), slice(None))
             self._whole = True
         out = self._out.view()
         out.flags.writeable = False
@@ -327,16 +349,25 @@ class NoisyDepth:
         return out.copy() if copy else out
 
     def __getitem__(self, key):
-        if (isinstance(key, tuple) and len(key) == 2
-                and all(isinstance(s, slice) and s.step in (None, 1) for s in key)):
-            h, w = self._clean.shape
-            (r0, r1, _), (c0, c1, _) = key[0].indices(h), key[1].indices(w)
-            return self.region(r0, r1, c0, c1)
+        if (isinstance(key, tuple) and len(key) == 2 and all(
+                isinstance(s, slice) and (s.step is None or s.step > 0) for s in key)):
+            return self.region(*key)
         return np.asarray(self)[key]
 
     def __repr__(self) -> str:
         h, w = self._clean.shape
         return f"NoisyDepth({w}x{h}, noise {'on' if self._draws is not None else 'off'})"
+
+
+def _as_slice(r: range) -> slice:
+    return slice(r.start, r.stop, r.step)
+
+
+def _covers(done: range, want: range) -> bool:
+    """Is every index of ``want`` (non-empty) in ``done``?"""
+    if done.step == 1:
+        return done.start <= want.start and want[-1] < done.stop
+    return (want.step % done.step == 0 and want.start in done and want[-1] in done)
 
 
 @dataclass
@@ -385,4 +416,4 @@ class NoiseModel:
         """(σ_z per pixel [m] float32, or None with the noise off; the pixels that read
         invalid) for a clean planar depth image [m]."""
         z = depth_m.astype(np.float32, copy=False)
-        return _sigma_block(self.params, z, intrinsics, 0, z.shape[0], 0, z.shape[1])
+        return _sigma_block(self.params, z, intrinsics, slice(None), slice(None))

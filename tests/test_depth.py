@@ -234,7 +234,8 @@ def test_noisy_depth_regions_hold_the_whole_images_floats():
         for _ in range(6):
             r0, r1 = sorted(rng.integers(0, 49, 2))
             c0, c1 = sorted(rng.integers(0, 65, 2))
-            np.testing.assert_array_equal(img[r0:r1, c0:c1], whole[r0:r1, c0:c1])
+            rk, ck = rng.integers(1, 4, 2) if _trial % 2 else (1, 1)  # strided reads too
+            np.testing.assert_array_equal(img[r0:r1:rk, c0:c1:ck], whole[r0:r1:rk, c0:c1:ck])
         np.testing.assert_array_equal(img[0:1, 63:64], whole[0:1, 63:64])
         np.testing.assert_array_equal(np.asarray(img), whole)
     off = NoiseModel(CLEAN, seed=3).frame(clean, k)
@@ -260,6 +261,9 @@ def test_noisy_depth_reads_like_a_read_only_array():
     assert img.computed_fraction == pytest.approx(8 * 20 / 3072)
     with pytest.raises(ValueError, match="read-only"):
         block[0, 0] = 1.0
+    np.testing.assert_array_equal(img[1::2, ::3], whole[1::2, ::3])
+    assert img.computed_fraction == pytest.approx((8 * 20 + 24 * 22 - 4 * 7) / 3072)
+    np.testing.assert_array_equal(img[-1:, 3:9:2], whole[-1:, 3:9:2])
     np.testing.assert_array_equal(img[::2, 3], whole[::2, 3])  # any other index: whole image
     assert img.computed_fraction == 1.0
     np.testing.assert_array_equal(img[whole > 1.0], whole[whole > 1.0])

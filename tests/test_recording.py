@@ -599,3 +599,27 @@ def test_depth_downsample_shrinks_image_and_pinhole(tmp_path):
             rec.log_camera(0.0, np.eye(4), 16, 12, 45.0, depth, None, depth_downsample=0)
     [(_, res)] = _rows(path, R.CAMERA_PINHOLE, "Pinhole:resolution")
     assert res == [[8, 6]]
+
+
+def test_camera_stream_reads_and_logs_every_other_pixel_above_320_wide():
+    from sim.camera import DepthFrame
+    from sim.depth import Intrinsics, NoiseModel, XtionNoise, backproject
+
+    class Capture:
+        def log_camera(self, *args, **kwargs):
+            self.args, self.kwargs = args, kwargs
+
+    k = Intrinsics.from_fovy(45.0, 640, 480)
+    v, u = np.mgrid[0:480, 0:640]
+    clean = (1.2 + 0.001 * u + 0.0005 * v).astype(np.float32)
+    whole = NoiseModel(XtionNoise(), seed=2).apply(clean, k)
+    frame = DepthFrame(0.5, NoiseModel(XtionNoise(), seed=2).frame(clean, k), k, k.pixel_rays())
+    rec = Capture()
+    stream = R.CameraStream(rec, rate_hz=10.0, max_points=50_000)
+    assert stream.maybe_log(0.5, np.eye(4), frame)
+    _, _, width, height, fovy, depth, points = rec.args
+    assert (width, height, fovy) == (320, 240, pytest.approx(45.0))
+    np.testing.assert_array_equal(depth, whole[::2, ::2])
+    np.testing.assert_array_equal(points, backproject(whole[::2, ::2], frame.rays[::2, ::2]))
+    assert frame.depth.computed_fraction == 0.25  # only the pixels logged were noised
+    assert not stream.maybe_log(0.55, np.eye(4), frame)  # 10 Hz: the next is due at 0.6 s
