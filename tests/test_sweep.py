@@ -279,8 +279,7 @@ def test_ctrl_c_keeps_finished_rows_and_the_sweep_resumes(tmp_path, jobs):
     argv = [sys.executable, "-m", "scenarios", "sweep", "scene", "--out", str(out), "--seeds",
             "0:5:1", "--jobs", jobs, "--json", "--", "--duration", "1.0", "--resolution",
             "320x240"]
-    proc = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = _popen_for_ctrl_c(argv, tmp_path)
     csv_path = out / "results.csv"
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline and proc.poll() is None:
@@ -300,6 +299,22 @@ def test_ctrl_c_keeps_finished_rows_and_the_sweep_resumes(tmp_path, jobs):
     assert sorted(r["seed"] for r in _rows(csv_path)) == [str(i) for i in range(6)]
 
 
+def _default_sigint() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _popen_for_ctrl_c(argv, cwd):
+    """The sweep as a subprocess that Ctrl-C (SIGINT) interrupts. A process started from a
+    shell's background job inherits SIGINT ignored, and Python then installs no
+    KeyboardInterrupt handler, so the default is restored in the child first."""
+    import subprocess
+
+    return subprocess.Popen(argv, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, preexec_fn=_default_sigint)
+
+
 def _spawned_workers(pid: int) -> list[int]:
     """Child processes of ``pid`` that are multiprocessing workers (not its resource tracker)."""
     from pathlib import Path
@@ -316,11 +331,9 @@ def _spawned_workers(pid: int) -> list[int]:
 def _start_with_both_lanes_busy(argv, out, cwd):
     """Start a sweep subprocess; return (process, its worker pids) once both lanes run: two run
     folders exist and a spawned worker is alive."""
-    import subprocess
     import time
 
-    proc = subprocess.Popen(argv, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = _popen_for_ctrl_c(argv, cwd)
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline:
         runs = list((out / "runs").glob("*")) if (out / "runs").exists() else []
