@@ -1029,5 +1029,6 @@ class CameraStream:
         s = 2 if k.width > 320 else 1
         depth = frame.depth[::s, ::s]
         self.rec.log_camera(sim_time_s, T_world_cam, depth.shape[1], depth.shape[0], k.fovy_deg,
-                            depth, frame.points_cam(step=s), max_points=self.max_points)
+                            depth, frame.points_cam(step=s, max_points=self.max_points),
+                            max_points=self.max_points)
         return True

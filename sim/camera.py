@@ -41,10 +41,12 @@ class DepthFrame:
         """The whole (H, W) float32 planar depth image [m], 0 = invalid (read-only)."""
         return np.asarray(self.depth)
 
-    def points_cam(self, step: int = 1) -> np.ndarray:
+    def points_cam(self, step: int = 1, max_points: int | None = None) -> np.ndarray:
         """(N, 3) valid points in the camera frame C [m]; of every ``step``-th pixel in both
-        directions only (only those are read)."""
-        return backproject(self.depth[::step, ::step], self.rays[::step, ::step])
+        directions only (only those are read), and at most ``max_points`` of them (see
+        :func:`~sim.depth.backproject`)."""
+        return backproject(self.depth[::step, ::step], self.rays[::step, ::step],
+                           max_points=max_points)
 
     def points_organized(self) -> np.ndarray:
         """(H, W, 3) points in C [m], NaN where invalid."""

@@ -66,11 +66,14 @@ class Intrinsics:
         return np.stack([u, v], axis=1)
 
 
-def backproject(depth_m: np.ndarray, rays: np.ndarray, organized: bool = False) -> np.ndarray:
+def backproject(depth_m: np.ndarray, rays: np.ndarray, organized: bool = False,
+                max_points: int | None = None) -> np.ndarray:
     """Camera-frame points [m] from a depth image [m] and precomputed rays.
 
-    Returns the (N, 3) valid points (depth > 0), or with ``organized=True`` the (H, W, 3) image of
-    points where invalid pixels are NaN.
+    Returns the (N, 3) valid points (depth > 0) in row-major pixel order, or with
+    ``organized=True`` the (H, W, 3) image of points where invalid pixels are NaN.
+    ``max_points``: of N > max_points valid pixels only every k-th, k = ⌈N / max_points⌉, is
+    back-projected (the points a full back-projection thinned that way would keep).
     """
     if depth_m.shape != rays.shape[:2]:
         raise ValueError(f"depth shape {depth_m.shape} does not match rays {rays.shape[:2]}")
@@ -78,6 +81,14 @@ def backproject(depth_m: np.ndarray, rays: np.ndarray, organized: bool = False) 
         pts = rays * depth_m[..., None]
         pts[depth_m <= 0] = np.nan
         return pts
+    if max_points is not None:
+        if max_points < 1:
+            raise ValueError(f"max_points must be >= 1, got {max_points}")
+        idx = np.flatnonzero(depth_m > 0)
+        if len(idx) > max_points:
+            idx = idx[:: math.ceil(len(idx) / max_points)]
+        v, u = np.divmod(idx, depth_m.shape[1])  # no copy of a strided view's whole image
+        return rays[v, u] * depth_m[v, u].astype(np.float32, copy=False)[:, None]
     valid = depth_m > 0
     z = depth_m[valid].astype(np.float32, copy=False)
     out = np.empty((z.size, 3), dtype=np.float32)

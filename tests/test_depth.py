@@ -273,3 +273,16 @@ def test_noisy_depth_reads_like_a_read_only_array():
     assert img[0:1, 0:1][0, 0] == whole[0, 0] and np.asarray(img, dtype=np.float64).dtype == float
     assert img[40:99, -5:0].shape == (8, 0)  # clipped like an array's slice
     assert repr(img) == "NoisyDepth(64x48, noise on)"
+
+
+def test_backproject_at_most_max_points_keeps_what_thinning_the_whole_cloud_keeps():
+    k = Intrinsics.from_fovy(45, 64, 48)
+    depth = _bumpy_depth()
+    rays = k.pixel_rays()
+    for d, r in ((depth, rays), (depth[1::2, ::3], rays[1::2, ::3])):  # strided views too
+        every = backproject(d, r)
+        for cap in (1, 7, 100, len(every), 10**6):
+            step = math.ceil(len(every) / cap) if len(every) > cap else 1
+            np.testing.assert_array_equal(backproject(d, r, max_points=cap), every[::step])
+    with pytest.raises(ValueError, match="^max_points must be >= 1, got 0$"):
+        backproject(depth, rays, max_points=0)

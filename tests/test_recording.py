@@ -620,6 +620,7 @@ def test_camera_stream_reads_and_logs_every_other_pixel_above_320_wide():
     _, _, width, height, fovy, depth, points = rec.args
     assert (width, height, fovy) == (320, 240, pytest.approx(45.0))
     np.testing.assert_array_equal(depth, whole[::2, ::2])
-    np.testing.assert_array_equal(points, backproject(whole[::2, ::2], frame.rays[::2, ::2]))
+    every = backproject(whole[::2, ::2], frame.rays[::2, ::2])  # 76,800 valid: every other
+    np.testing.assert_array_equal(points, every[::2])
     assert frame.depth.computed_fraction == 0.25  # only the pixels logged were noised
     assert not stream.maybe_log(0.55, np.eye(4), frame)  # 10 Hz: the next is due at 0.6 s
