@@ -288,7 +288,8 @@ class NoisyDepth:
 
     ``image[r0:r1:k, c0:c1:l]`` (positive steps) is a read-only view of those pixels;
     ``np.asarray(image)`` the whole image, read-only; any other index reads the whole image
-    first.
+    first. The clean render it starts from is ground truth and stays private: a reader only
+    ever gets noisy pixels.
     """
 
     __slots__ = ("_clean", "_draws", "_params", "_k", "_out", "_done", "_whole")
