@@ -263,10 +263,11 @@ class Tracker:
         if len(pts) < self.cfg.min_correspondences:
             return _Step(None, f"only {len(pts)} points where the bone should be", len(pts),
                          None, True)
-        cloud = as_cloud(pts).voxel_down_sample(self.cfg.voxel_m)
+        crop = as_cloud(pts)
+        cloud = crop.voxel_down_sample(self.cfg.voxel_m)
         if len(cloud.points) > self.cfg.max_points:  # a big bone: coarser, same time budget
             scale = math.sqrt(len(cloud.points) / self.cfg.max_points)
-            cloud = as_cloud(pts).voxel_down_sample(self.cfg.voxel_m * scale)
+            cloud = crop.voxel_down_sample(self.cfg.voxel_m * scale)
         T_bc_pred = inv_T(T_cb_pred)
         T_bc = self._icp.align(np.asarray(cloud.points), T_bc_pred, self.cfg.icp,
                                self.cfg.max_iterations,
