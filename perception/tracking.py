@@ -78,8 +78,11 @@ class TrackingConfig:
       from one frame to the next (that capture range), so they mean ICP slid into a wrong
       minimum.
     - ``voxel_m`` / ``model_voxel_m`` 3 mm: ~1,000 femur points at 640×480, ICP in ~1.2 ms;
-      a bigger view (the knee: ~1,700) is downsampled further to ``max_points``, because the
-      knee at 3 mm took 8-12 ms per frame against the femur's 5 ms.
+      a bigger view (the knee: ~1,700) is downsampled again with the voxel scaled by
+      √(n / ``max_points``), because the knee at 3 mm took 8-12 ms per frame against the
+      femur's 5 ms. That aims at ``max_points`` but does not cap it: where a 3 mm voxel holds
+      few crop points the count falls less (the lab's femur at 640×480: 2,376 crop points,
+      1,722 at 3 mm, ~1,434 after the second pass; measured 2026-12-21).
     - ``max_tre_sigma_m`` 0.9 mm (predicted TRE, :func:`perception.registration.tre_sigma`):
       measured on the femur, 0.39 / 0.51 / 0.94 mm with 0 / 30 / 60 % hidden at 640×480 and
       0.76 / 1.08 / 2.03 mm at 320×240. With 1.2 mm one frame in 150 at 60 % hidden was
