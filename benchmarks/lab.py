@@ -11,10 +11,11 @@ real-time factor (simulated s / wall s of the loop; the hand-eye calibration, sc
 obstacle plan before it are not counted, the initial registration in the first frame is) and
 the cost of each stage per depth frame. The noise model runs on the pixels a stage reads, when
 it reads them (``sim.depth.NoisyDepth``), so its cost is inside the stage that reads: tracking
-and cone watch their regions, recording the whole image at its rate; "render" holds the GL
-render and the frame's random draws. Each set-up runs ``--repeat`` times (3), round-robin
-over the set-ups; it prints the best run's factor and stages and every run's factor: repeated
-runs of the same code on this shared machine moved by 10-25 %.
+and cone watch their regions, recording the pixels it logs (every other row and column at
+640x480) at its rate; "render" holds the GL render and the frame's random draws. Each set-up
+runs ``--repeat`` times (3), round-robin over the set-ups; it prints the best run's factor and
+stages and every run's factor: repeated runs of the same code on this shared machine moved by
+10-25 %.
 
 In the same rounds it times what the issue gives as the bound: render plus physics alone
 (benchmarks/realtime.py's "+ depth render (clean)" set-up: both arms, 30 Hz clean depth, nothing

@@ -268,17 +268,32 @@ def cone_mask(
     return inside & (norm_b2 < dist_a * dist_a) & (norm_b2 > 0.0)
 
 
-def cone_exit_depth_m(cos_psi: np.ndarray, inv_ray_norm: np.ndarray, dist_m: float,
-                      half_angle_rad: float) -> np.ndarray:
+def ray_axis_sin(rays: np.ndarray, axis_hat: np.ndarray, inv_ray_norm: np.ndarray) -> np.ndarray:
+    """sin ψ of each ray (..., 3) against the unit ``axis_hat``, as |r × â| / |r|
+    (``inv_ray_norm`` = 1/|r|). From the cross product, not √(1 − cos²ψ): near the axis that
+    cancels in float32 to ~3e-4 where the true value is ~0."""
+    ax, ay, az = (np.float32(c) for c in axis_hat)
+    rx, ry, rz = rays[..., 0], rays[..., 1], rays[..., 2]
+    cx = ry * az - rz * ay
+    cy = rz * ax - rx * az
+    cz = rx * ay - ry * ax
+    cx *= cx
+    cx += cy * cy
+    cx += cz * cz
+    return np.sqrt(cx, out=cx) * inv_ray_norm
+
+
+def cone_exit_depth_m(cos_psi: np.ndarray, sin_psi: np.ndarray, inv_ray_norm: np.ndarray,
+                      dist_m: float, half_angle_rad: float) -> np.ndarray:
     """Planar depth [m] at which each pixel's ray leaves the cone seen from its base: the
     camera on the axis, ``dist_m`` from the apex, half-angle ``half_angle_rad``.
 
-    A ray at ψ from the axis (``cos_psi``) leaves through the side at the range
-    |t| sin h / sin(ψ + h) (law of sines in camera, apex, exit point); planar depth is range
-    over the ray's length |r| (``inv_ray_norm`` = 1/|r|). Points of the ray nearer than that
-    are inside the cone's angle, farther ones are not (float32, like the inputs)."""
+    A ray at ψ from the axis (``cos_psi``, ``sin_psi``, see :func:`ray_axis_sin`) leaves
+    through the side at the range |t| sin h / sin(ψ + h) (law of sines in camera, apex, exit
+    point); planar depth is range over the ray's length |r| (``inv_ray_norm`` = 1/|r|). Points
+    of the ray nearer than that are inside the cone's angle, farther ones are not (float32,
+    like the inputs)."""
     f32 = np.float32
-    sin_psi = np.sqrt(np.maximum(f32(1.0) - cos_psi * cos_psi, f32(0.0)))
     sin_sum = sin_psi * f32(math.cos(half_angle_rad)) + cos_psi * f32(math.sin(half_angle_rad))
     with np.errstate(divide="ignore"):
         return f32(dist_m * math.sin(half_angle_rad)) * inv_ray_norm / sin_sum
@@ -477,8 +492,9 @@ class ConeWatch:
             # Pixels deeper than where their ray leaves the cone (most: the bone and the table
             # behind the apex) cannot be inside; the margin leaves borderline ones to the exact
             # test below, so it keeps the same points.
-            valid &= d_blk < cone_exit_depth_m(cos_psi, inv_norm, dist, half) * np.float32(
-                1.0 + 1e-3)
+            sin_psi = ray_axis_sin(ray_blk, t_hat, inv_norm)
+            valid &= d_blk < cone_exit_depth_m(cos_psi, sin_psi, inv_norm, dist, half) * (
+                np.float32(1.0 + 1e-3))
         else:
             disc = valid = np.zeros(d_blk.shape, dtype=bool)
         pts_c = ray_blk[valid] * d_blk[valid][:, None]
@@ -592,5 +608,6 @@ __all__ = [
     "cone_mask",
     "direction_disc_roi",
     "line_of_sight_distance_m",
+    "ray_axis_sin",
     "visible_cone_half_angle_rad",
 ]

@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from perception._open3d import o3d
+from perception.depth_image import as_depth_image
 from perception.model import BoneModel
 from perception.scene_prep import (
     MIN_POINTS,
@@ -496,7 +497,7 @@ def depth_agreement(T_cam_bone: np.ndarray, model: BoneModel, depth_m: np.ndarra
         return 1.0, 0.0
     # only the block under the samples (and their neighbours) is read from the image
     c0, r0 = int(ui.min()) - 1, int(vi.min()) - 1
-    block = depth_m[r0:int(vi.max()) + 2, c0:int(ui.max()) + 2]
+    block = as_depth_image(depth_m)[r0:int(vi.max()) + 2, c0:int(ui.max()) + 2]
     flat, w = np.ravel(block), block.shape[1]
     pix = (vi - r0) * w + (ui - c0)  # flat pixel index in the block
     d = flat.take(pix)

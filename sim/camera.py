@@ -38,7 +38,8 @@ class DepthFrame:
 
     @property
     def depth_m(self) -> np.ndarray:
-        """The whole (H, W) float32 planar depth image [m], 0 = invalid (read-only)."""
+        """The whole (H, W) float32 planar depth image [m], 0 = invalid (read-only from the
+        sensor; a plain ``depth`` array, e.g. one with faults injected, as it is)."""
         return np.asarray(self.depth)
 
     def points_cam(self, step: int = 1, max_points: int | None = None) -> np.ndarray:
@@ -225,6 +226,7 @@ class DepthCamera:
         """A sensor frame: the clean render, with the noise and validity model applied to the
         pixels that are read (see :class:`~sim.depth.NoisyDepth`)."""
         clean = self.render_clean(data)
+        clean.flags.writeable = False  # shared by the frame and the ground truth: never changed
         self._last_clean = (float(data.time), clean)
         return DepthFrame(float(data.time), self.noise.frame(clean, self.intrinsics),
                           self.intrinsics, self.rays)

@@ -16,6 +16,7 @@ from perception.cone import (
     cone_mask,
     direction_disc_roi,
     line_of_sight_distance_m,
+    ray_axis_sin,
     visible_cone_half_angle_rad,
 )
 from sim.depth import Intrinsics, NoiseModel, XtionNoise
@@ -61,26 +62,50 @@ def test_cone_mask_follows_the_definition():
     assert d[0] == pytest.approx(0.25 * math.sin(math.radians(14.9)), rel=1e-12)
 
 
-def test_rays_leave_the_cone_at_the_exit_depth():
-    """Against cone_mask on 200,000 random points seen from the camera at the origin."""
+@pytest.mark.parametrize("half_deg", [15.0, 5.0, 1.0])
+def test_rays_leave_the_cone_at_the_exit_depth(half_deg):
+    """Against cone_mask on 200,000 random points seen from the camera at the origin, a tenth
+    of them on rays within ~2e-5 rad of the axis (where float32 √(1 − cos²ψ) would cancel)."""
     rng = np.random.default_rng(3)
-    half = math.radians(15.0)
+    half = math.radians(half_deg)
     for target in (TARGET_CAM, np.array([0.2, -0.1, -0.9])):
         dist = float(np.linalg.norm(target))
         rays = np.column_stack([rng.uniform(-0.5, 0.5, (200_000, 2)), -np.ones(200_000)])
+        axis = target / -target[2]  # the ray (z = -1) through the target
+        rays[:20_000, :2] = axis[:2] + rng.normal(scale=2e-5, size=(20_000, 2))
         depth = rng.uniform(0.05, 1.2, 200_000) * dist
-        pts = (rays * depth[:, None]).astype(np.float32)
+        depth[:20_000] = -target[2] * (1.0 - rng.uniform(0.0, 1e-3, 20_000))  # before the apex
+        rays32 = rays.astype(np.float32)
+        pts = rays32 * depth.astype(np.float32)[:, None]
         inside = cone_mask(pts, target.astype(np.float32), -target, half)
-        inv_norm = (1.0 / np.linalg.norm(rays, axis=1)).astype(np.float32)
-        cos_psi = (rays.astype(np.float32) @ (target / dist).astype(np.float32)) * inv_norm
-        exit_m = cone_exit_depth_m(cos_psi, inv_norm, dist, half)
-        assert exit_m.dtype == np.float32 and 1_000 < inside.sum() < 100_000
-        assert np.all(depth[inside] < exit_m[inside] * (1 + 1e-5))  # nothing inside is beyond
+        inv_norm = (1.0 / np.linalg.norm(rays32, axis=1)).astype(np.float32)
+        t_hat = (target / dist).astype(np.float32)
+        cos_psi = (rays32 @ t_hat) * inv_norm
+        sin_psi = ray_axis_sin(rays32, t_hat, inv_norm)
+        np.testing.assert_allclose(np.hypot(cos_psi, sin_psi), 1.0, atol=1e-6)
+        exit_m = cone_exit_depth_m(cos_psi, sin_psi, inv_norm, dist, half)
+        assert exit_m.dtype == np.float32 and inside[:20_000].sum() > 1_000
+        # nothing inside lies beyond it (the watch's 1e-3 margin is far above this 1e-5)
+        assert np.all(depth[inside] < exit_m[inside] * (1 + 1e-5))
         # and what is nearer lies inside the angle: inside, if within |b| < |a| of the apex
-        in_sphere = np.sum((pts - target) ** 2, axis=1) < dist**2 * (1 - 1e-5)
-        near = (depth < exit_m * (1 - 1e-5)) & in_sphere
-        assert near.sum() > 0.9 * inside.sum()
+        # (1e-4 short of it, and not within 1 mm of the apex: cone_mask's own float32
+        # b = p - t cancels there, by ~1e-7 m / |b| of the angle)
+        b2 = np.sum((pts - target) ** 2, axis=1)
+        near = (depth < exit_m * (1 - 1e-4)) & (b2 < dist**2 * (1 - 1e-5)) & (b2 > 1e-6)
+        assert near.sum() > 0.9 * (inside & (b2 > 1e-6)).sum()
         assert np.all(inside[near])
+
+
+def test_a_point_just_before_the_apex_on_its_own_ray_is_an_obstacle():
+    """The pixel whose ray runs through the target: sin ψ ~ 0 there."""
+    k = Intrinsics.from_fovy(45.0, 640, 480)
+    rays = k.pixel_rays()
+    for v, u in ((295, 182), (240, 320), (17, 611)):
+        target = rays[v, u].astype(float) * 0.95
+        depth = np.zeros((480, 640), np.float32)
+        depth[v, u] = np.float32(0.95 * (1 - 1e-4))
+        watch = ConeWatch(ConeWatchConfig(min_points=1))
+        assert watch.update(0.0, depth, rays, k, target).n_points == 1, (v, u)
 
 
 def test_visible_disc_and_its_image_block_cover_the_cone_beyond_the_near_limit():

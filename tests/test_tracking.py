@@ -241,3 +241,18 @@ def test_result_invariants_and_config_validation():
     with pytest.raises(ValueError, match=r"^unknown tracking ICP variant 'gicp'; allowed: "
                                          r"plane, point$"):
         TrackingConfig(icp="gicp")
+
+
+def test_the_free_space_test_reads_a_noisy_frame_an_array_or_nested_lists_alike(lab):
+    from perception.registration import RegistrationConfig, depth_agreement
+
+    lab.placer.place(0, 0, 0, 0, 0)
+    f = lab.sim.camera.render(lab.sim.data)
+    T_cam_bone = inv_T(lab.truth.T_world_cam) @ lab.truth.T_world_bone
+    cfg = RegistrationConfig()
+    lazy = depth_agreement(T_cam_bone, lab.model, f.depth, f.intrinsics, cfg)
+    assert 0.0 < f.depth.computed_fraction < 0.1  # the block under the samples alone
+    for depth in (np.array(f.depth_m), f.depth_m.tolist()):
+        assert depth_agreement(T_cam_bone, lab.model, depth, f.intrinsics, cfg) == lazy
+    violation, support = lazy
+    assert violation < 0.01 and support > 0.5, lazy  # the true pose
