@@ -143,15 +143,15 @@ def _pixel_range(s: slice, n: int) -> tuple[int, int, int, int, int]:
     return start, step, count, lo, max(lo, hi)
 
 
-def _incidence_cos2_block(z: np.ndarray, intrinsics: Intrinsics, rows: slice,
-                          cols: slice) -> np.ndarray:
+def _incidence_cos2_block(z: np.ndarray, intrinsics: Intrinsics, rows: slice, cols: slice,
+                          border: float = math.nan) -> np.ndarray:
     """:func:`incidence_cos2` of the float32 image ``z`` on the pixels ``z[rows, cols]`` alone
     (slices with positive steps; the same floats: every operation is per pixel and reads the
-    pixel's own four neighbours)."""
+    pixel's own four neighbours), ``border`` on the image's one-pixel border."""
     h, w = z.shape
     r0, rk, nr, i0, i1 = _pixel_range(rows, h)
     c0, ck, nc, j0, j1 = _pixel_range(cols, w)
-    cos2 = np.full((nr, nc), np.nan, dtype=np.float32)
+    cos2 = np.full((nr, nc), border, dtype=np.float32)
     if i1 > i0 and j1 > j0:
         # the interior pixels, as image slices: centre, and shifted by one pixel each way
         u0, v0 = r0 + i0 * rk, c0 + j0 * ck
@@ -245,20 +245,13 @@ def _sigma_block(p: XtionNoise, z: np.ndarray, intrinsics: Intrinsics, rows: sli
     :meth:`NoiseModel.sigma_image`. Every step is per pixel (the incidence reads each pixel's
     neighbours), so a block holds the floats of the same pixels of the whole image."""
     f32 = np.float32
-    h, w = z.shape
     zb = z[rows, cols]
     invalid = zb < f32(p.range_min_m)
     invalid |= zb > f32(p.range_max_m)
     if not p.enabled:
         return None, invalid
-    cos2 = _incidence_cos2_block(z, intrinsics, rows, cols)
-    # no gradient on the image's border: no angular term there, never grazing
-    (_, _, nr, i0, i1), (_, _, nc, j0, j1) = _pixel_range(rows, h), _pixel_range(cols, w)
-    if cos2.size:
-        for on_border, edge in ((i0 == 1, np.s_[0]), (i1 == nr - 1, np.s_[-1]),
-                                (j0 == 1, np.s_[:, 0]), (j1 == nc - 1, np.s_[:, -1])):
-            if on_border:
-                cos2[edge] = 1.0
+    # no gradient on the image's border: cos² = 1 there, no angular term, never grazing
+    cos2 = _incidence_cos2_block(z, intrinsics, rows, cols, border=1.0)
     with np.errstate(invalid="ignore"):
         invalid |= cos2 < f32(math.cos(math.radians(p.grazing_max_deg)) ** 2)
     with np.errstate(invalid="ignore"):  # NaN only where z = 0 (invalid anyway)
