@@ -82,7 +82,8 @@ DETAIL = (
     ("perception.registration", None, "tre_sigma", "  predicted TRE (all verifications)"),
     ("perception.tracking", None, "register", "global registration (start-up, re-acquiring)"),
     ("sim.simulation", "Simulation", "step", "physics step (100 Hz)"),
-    ("scenarios.lab", "PlannerRun", "measure", "per-tick truth metrics (100 Hz)"),
+    ("scenarios.lab", "PlannerRun", "measure", "per-tick truth: states kept (100 Hz)"),
+    ("scenarios.lab", "PlannerRun", "finish", "truth metrics of all ticks (once, at the end)"),
     ("sim.truth", "GroundTruth", "visible_bone_fraction", "visible fraction (10 Hz)"),
 )
 
@@ -108,6 +109,7 @@ def _instrument(run: lab.PlannerRun, totals: dict) -> None:
     run.cone.update = _timed(totals, "cone watch", run.cone.update)
     run.control = _timed(totals, "control", run.control)
     run.measure = _timed(totals, "truth metrics", run.measure)
+    run.finish = _timed(totals, "truth metrics", run.finish)
     run.truth.visible_bone_fraction = _timed(totals, "truth metrics",
                                              run.truth.visible_bone_fraction)
 

@@ -90,6 +90,22 @@ def angle_between_deg(u: np.ndarray, v: np.ndarray) -> float:
                                    ux * vx + uy * vy + uz * vz))
 
 
+def angles_between_deg(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """:func:`angle_between_deg` of each row of (..., 3) arrays (broadcast) [deg]: the same
+    arithmetic element by element, so each row gives the scalar function's float (tested);
+    NaN where either vector is zero or not finite."""
+    u, v = np.asarray(u, dtype=float), np.asarray(v, dtype=float)
+    if u.shape[-1:] != (3,) or v.shape[-1:] != (3,):
+        raise ValueError(f"angles_between_deg needs (..., 3) arrays, got shapes {u.shape} and "
+                         f"{v.shape}")
+    ux, uy, uz = u[..., 0], u[..., 1], u[..., 2]
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    cx, cy, cz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    deg = np.degrees(np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), ux * vx + uy * vy + uz * vz))
+    zero = ~np.any(u != 0.0, axis=-1) | ~np.any(v != 0.0, axis=-1)
+    return np.where(zero | ~np.isfinite(deg), np.nan, deg)
+
+
 @dataclass(frozen=True)
 class CameraSphereState:
     """The camera as a point on a sphere about the target: ``a_m`` = target->camera [m], world."""

@@ -41,9 +41,9 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.escape import angle_between_deg
+from controllers.escape import angles_between_deg
 from scenarios import common
-from sim.truth import segment_distance_m
+from sim.truth import TickMetrics, segment_distances_m
 
 NAME = "lab"
 HELP = "the paper's lab experiment: register, track, watch the cone, escape the LWR4+"
@@ -157,6 +157,13 @@ def load_series(path: Path) -> dict[str, Series]:
     return out
 
 
+def _tip_and_angle(m: TickMetrics) -> tuple[np.ndarray, np.ndarray]:
+    """Per row: the tool tip's distance to the line-of-sight segment [m] and angle(a, b) [deg]
+    (a = target to camera, b = target to tip)."""
+    tip = segment_distances_m(m.tip_m, m.tip_m, m.target_m, m.camera_m)  # the tip as a point
+    return tip, angles_between_deg(m.camera_m - m.target_m, m.tip_m - m.target_m)
+
+
 def _tre_mm(vertices_T: np.ndarray, T_a: np.ndarray, T_b: np.ndarray) -> float:
     """Mean distance [mm] between the (3, N) vertices [m] placed by T_a and by T_b: the
     difference (R_a − R_b) v + (t_a − t_b) in one product (a fifth of two placements' cost)."""
@@ -226,7 +233,9 @@ class PlannerRun:
             self.model = load_bone_model([PHANTOM_PARTS[p] for p in self.scene.config.bone.parts])
         self.arm = ArmModel()
         self._fk_cache = None
-        self._in_cone_cache: tuple[float, bool] | None = None
+        self._states: list[np.ndarray] = []  # GroundTruth.metric_state() of every tick
+        self._q: list[np.ndarray] = []  # the iiwa's joint positions of every tick [rad]
+        self._tick_cache: tuple[int, TickMetrics] | None = None
         self.X = T_E_C
         # The registration error's vertices: an evenly strided subset of at most TRE_VERTICES
         # of the model's. On the knee phantom (23k vertices) its mean differed from the full
@@ -309,18 +318,13 @@ class PlannerRun:
             self._fk_cache = (key, self.arm.flange(q))
         return self._fk_cache[1]
 
-    def in_cone_truth(self, target: np.ndarray | None = None,
-                      cam: np.ndarray | None = None) -> bool:
-        """Is any LWR4+ geom inside the true cone now? Once per tick: the latency metric and
-        the recording's plot ask at the same instant. ``target``, ``cam``: the true bone centre
-        and camera position [m, world] when the caller has them already."""
-        t = self.sim.time_s
-        if self._in_cone_cache is None or self._in_cone_cache[0] != t:
-            tr = self.truth
-            if target is None or cam is None:
-                target, cam = tr.target_world_m, tr.T_world_cam[:3, 3]
-            self._in_cone_cache = (t, tr.obstacle_in_cone(target, cam))
-        return self._in_cone_cache[1]
+    def tick_metrics(self) -> TickMetrics:
+        """The truth metrics of the latest tick's state alone (one row; the recording logs
+        them as the run goes, the summary computes all ticks at once in :meth:`finish`)."""
+        n = len(self._states)
+        if self._tick_cache is None or self._tick_cache[0] != n:
+            self._tick_cache = (n, self.truth.metrics(self._states[-1][None]))
+        return self._tick_cache[1]
 
     def _flange(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         st = self._fk(q)
@@ -385,20 +389,14 @@ class PlannerRun:
         self.sim.command_velocities("iiwa", cmd.qdot_rad_s)
 
     def measure(self, frame_tick: bool) -> None:
-        """Truth-side metrics for this tick (the costly ones on camera ticks only)."""
+        """This tick's truth: its state is kept for the metrics :meth:`finish` computes over
+        all ticks at once (vectorised: per tick in Python they took ~0.3 ms, 1 ms a 320x240
+        depth frame); the registration error on camera ticks, contacts every tick."""
         tr, s = self.truth, self.series
-        q = self.sim.joint_positions("iiwa")
-        target = tr.target_world_m
-        cam = tr.T_world_cam[:3, 3]
-        tip = tr.obstacle_tip_world_m
         s.t_s.append(self.sim.time_s)
-        s.los_m.append(tr.end_effector_clearance_m(target, cam))
-        s.tip_m.append(segment_distance_m(tip, tip, target, cam))  # to the segment
-        s.angle_deg.append(angle_between_deg(cam - target, tip - target))
-        inside = np.linalg.norm(tip - self.crossing_centre) <= self.crossing_radius
-        s.in_crossing.append(bool(inside))
-        if self.enter_time_s is None and self.in_cone_truth(target, cam):
-            self.enter_time_s = self.sim.time_s
+        self._states.append(tr.metric_state())
+        q = self.sim.joint_positions("iiwa")
+        self._q.append(q)
         if not frame_tick:
             s.reg_err_mm.append(s.reg_err_mm[-1] if s.reg_err_mm else float("nan"))
         elif self.T_cb is not None:
@@ -408,8 +406,25 @@ class PlannerRun:
             s.reg_err_mm.append(float("nan"))
         if tr.arm_contacts():
             self.contacts += 1
-        if np.any(q < self.arm.q_min) or np.any(q > self.arm.q_max):
-            self.limit_violations += 1
+
+    def finish(self) -> None:
+        """The per-tick metrics of every tick measured so far, into :attr:`series`: distances
+        to the line of sight, angle(a, b), the crossing, when the obstacle first entered the
+        true cone, and the ticks outside the joint limits."""
+        s = self.series
+        if not self._states:
+            return
+        m = self.truth.metrics(np.array(self._states))
+        s.los_m = m.clearance_m.tolist()
+        tip, angle = _tip_and_angle(m)
+        s.tip_m, s.angle_deg = tip.tolist(), angle.tolist()
+        d = m.tip_m - self.crossing_centre
+        s.in_crossing = (np.sqrt(np.sum(d * d, axis=1)) <= self.crossing_radius).tolist()
+        entered = np.flatnonzero(m.in_cone)
+        self.enter_time_s = s.t_s[entered[0]] if len(entered) else None
+        q = np.array(self._q)
+        self.limit_violations = int(np.count_nonzero(
+            np.any(q < self.arm.q_min, axis=1) | np.any(q > self.arm.q_max, axis=1)))
 
     def log_static(self, rec) -> None:
         """The geometry the 3D view needs once: the lab and the registered model's mesh."""
@@ -437,6 +452,13 @@ class PlannerRun:
     def _loop(self, rec, prefix: str, stream) -> float:
         """The timed loop of :meth:`run`; returns its wall time [s]."""
         t0 = time.perf_counter()
+        try:
+            self._ticks(rec, prefix, stream)
+        finally:
+            self.finish()  # what was measured so far, also when a tick failed
+        return time.perf_counter() - t0
+
+    def _ticks(self, rec, prefix: str, stream) -> None:
         n_vis = 0
         while self.sim.time_s < self.duration - 1e-9:
             self.sim.step()
@@ -455,7 +477,6 @@ class PlannerRun:
                 _record_plots(rec, self, prefix)
                 if stream is not None:
                     _record_world(rec, stream, self, frame)
-        return time.perf_counter() - t0
 
     def summary(self, wall_s: float) -> dict:
         s = self.series
@@ -508,15 +529,17 @@ def _make_ik(kind: str, scene):
 
 
 def _record_plots(rec, run: PlannerRun, prefix: str) -> None:
-    s = run.series
-    values = {f"{prefix}los_distance_m": s.los_m[-1], f"{prefix}los_tip_distance_m": s.tip_m[-1],
-              f"{prefix}angle_ab_deg": s.angle_deg[-1],
+    s, m = run.series, run.tick_metrics()
+    tip, angle = _tip_and_angle(m)
+    values = {f"{prefix}los_distance_m": float(m.clearance_m[0]),
+              f"{prefix}los_tip_distance_m": float(tip[0]),
+              f"{prefix}angle_ab_deg": float(angle[0]),
               f"{prefix}registration_error_mm": s.reg_err_mm[-1]}
     if s.visible:
         values[f"{prefix}visible_fraction"] = s.visible[-1]
     obs = run.last_obs
     values[f"{prefix}obstacle_detected"] = float(obs is not None and obs.present)
-    values[f"{prefix}obstacle_in_cone_truth"] = float(run.in_cone_truth())
+    values[f"{prefix}obstacle_in_cone_truth"] = float(m.in_cone[0])
     values[f"{prefix}tracking"] = float(run.T_cb is not None)
     rec.log_scalars(run.sim.time_s, **{k: v for k, v in values.items() if math.isfinite(v)})
 

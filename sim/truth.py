@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -41,7 +42,8 @@ def segment_distance_m(p0, p1, q0, q1) -> float:
 
     Minimises |p0 + s (p1 - p0) - q0 - t (q1 - q0)| over s, t in [0, 1]: the unconstrained
     optimum if it lies in the square, and the best point of each of the square's edges (exact
-    for segments). Plain floats, written out per axis: the lab calls it every control tick.
+    for segments). Plain floats, written out per axis (one pair at a time is cheap this way);
+    :func:`segment_distances_m` does the same arithmetic on rows of pairs.
     """
     p0x, p0y, p0z = _xyz(p0)
     p1x, p1y, p1z = _xyz(p1)
@@ -76,6 +78,54 @@ def segment_distance_m(p0, p1, q0, q1) -> float:
     return math.sqrt(best)
 
 
+def segment_distances_m(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray,
+                        q1: np.ndarray) -> np.ndarray:
+    """:func:`segment_distance_m` of each row: (..., 3) arrays [m] (broadcast) to (...) [m].
+
+    The same arithmetic in the same order, element by element, so each row gives exactly the
+    float the scalar function gives (tested)."""
+    p0, p1, q0, q1 = (np.asarray(v, dtype=float) for v in (p0, p1, q0, q1))
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+
+    def dot(u, v):
+        return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1] + u[..., 2] * v[..., 2]
+
+    a, e, b, c, f = dot(d1, d1), dot(d2, d2), dot(d1, d2), dot(d1, r), dot(d2, r)
+
+    def dist2(s, t):
+        x = r[..., 0] + s * d1[..., 0] - t * d2[..., 0]
+        y = r[..., 1] + s * d1[..., 1] - t * d2[..., 1]
+        z = r[..., 2] + s * d1[..., 2] - t * d2[..., 2]
+        return x * x + y * y + z * z
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        def on_p(t):
+            return np.where(a <= 1e-18, 0.0, np.minimum(1.0, np.maximum(0.0, (t * b - c) / a)))
+
+        def on_q(s):
+            return np.where(e <= 1e-18, 0.0, np.minimum(1.0, np.maximum(0.0, (s * b + f) / e)))
+
+        best = np.minimum(np.minimum(dist2(0.0, on_q(0.0)), dist2(1.0, on_q(1.0))),
+                          np.minimum(dist2(on_p(0.0), 0.0), dist2(on_p(1.0), 1.0)))
+        den = a * e - b * b
+        s, t = (b * f - c * e) / den, (a * f - b * c) / den
+        inner = ((den > 1e-18 * np.maximum(a * e, 1e-30)) & (s >= 0.0) & (s <= 1.0)
+                 & (t >= 0.0) & (t <= 1.0))
+        best = np.where(inner, np.minimum(best, dist2(s, t)), best)
+    return np.sqrt(best)
+
+
+class TickMetrics(NamedTuple):
+    """The truth behind the lab's per-tick metrics, one row per state of
+    :meth:`GroundTruth.metric_states` (world frame)."""
+
+    target_m: np.ndarray  # (T, 3) the bone centre [m]
+    camera_m: np.ndarray  # (T, 3) the depth camera's origin [m]
+    tip_m: np.ndarray  # (T, 3) the LWR4+ tool tip [m]
+    clearance_m: np.ndarray  # (T,) end-effector to line-of-sight segment (end_effector_clearance_m)
+    in_cone: np.ndarray  # (T,) bool: any LWR4+ geom inside the cone (obstacle_in_cone)
+
+
 class GroundTruth:
     """Read-only views of the true state of a :class:`~sim.simulation.Simulation`."""
 
@@ -96,16 +146,19 @@ class GroundTruth:
              and m.geom_contype[g] + m.geom_conaffinity[g] > 0], dtype=int)
         self._ee_geom_ids = np.array([g for g in self._lwr_geom_ids
                                       if names[g] == f"{LWR4_PREFIX}/ee"], dtype=int)
+        self._ee_rows = np.flatnonzero(np.isin(self._lwr_geom_ids, self._ee_geom_ids))
         # (radius, half-length along z) of each: capsules and cylinders as capsules, anything
         # else (the tool's sphere) as its bounding sphere.
-        self._ee_shape = [(float(m.geom_size[g, 0]), float(m.geom_size[g, 1]))
-                          if int(m.geom_type[g]) in _AXIAL_TYPES
-                          else (float(m.geom_rbound[g]), 0.0) for g in self._ee_geom_ids]
+        self._ee_shape = np.array([(float(m.geom_size[g, 0]), float(m.geom_size[g, 1]))
+                                   if int(m.geom_type[g]) in _AXIAL_TYPES
+                                   else (float(m.geom_rbound[g]), 0.0)
+                                   for g in self._ee_geom_ids]).reshape(-1, 2)
         # Sample offsets along each geom's axis [m] for the cone test: 5 over a capsule's or a
         # cylinder's half-length, all at the centre for other shapes.
         half = np.where(np.isin(m.geom_type[self._lwr_geom_ids], _AXIAL_TYPES),
                         m.geom_size[self._lwr_geom_ids, 1], 0.0)
         self._cone_offsets = half[:, None] * np.linspace(-1.0, 1.0, 5)[None, :]
+        self._cone_radii = np.repeat(m.geom_size[self._lwr_geom_ids, 0], 5)
         roots = [n.split("/")[0] for n in names]
         labels = {r: i for i, r in enumerate(dict.fromkeys(roots))}
         self._geom_body_name = names
@@ -164,16 +217,9 @@ class GroundTruth:
         if not len(self._ee_geom_ids):
             return None
         d = self._sim.data
-        ids = self._ee_geom_ids
-        p0, p1 = [float(v) for v in p0], [float(v) for v in p1]
-        best = math.inf
-        for c, z, (radius, half) in zip(d.geom_xpos[ids].tolist(),
-                                        d.geom_xmat[ids][:, [2, 5, 8]].tolist(),
-                                        self._ee_shape, strict=True):
-            ends = [(ci - half * zi, ci + half * zi) for ci, zi in zip(c, z, strict=True)]
-            q0, q1 = [e[0] for e in ends], [e[1] for e in ends]
-            best = min(best, segment_distance_m(p0, p1, q0, q1) - radius)
-        return max(0.0, best)
+        ids = self._lwr_geom_ids[self._ee_rows]
+        return float(self._clearances(np.asarray(p0, float)[None], np.asarray(p1, float)[None],
+                                      d.geom_xpos[ids][None], d.geom_xmat[ids][None])[0])
 
     def obstacle_in_cone(self, target_world_m: np.ndarray, camera_world_m: np.ndarray,
                          half_angle_deg: float = 15.0) -> bool:
@@ -183,22 +229,72 @@ class GroundTruth:
         (conservative)."""
         if not len(self._lwr_geom_ids):
             return False
-        m, d = self._sim.model, self._sim.data
+        d = self._sim.data
         ids = self._lwr_geom_ids
-        a = np.asarray(camera_world_m, dtype=float) - target_world_m
-        la = float(np.linalg.norm(a))
-        axis = d.geom_xmat[ids][:, [2, 5, 8]]  # each geom's z axis in world
-        pts = (d.geom_xpos[ids][:, None, :] + self._cone_offsets[:, :, None] * axis[:, None, :]
-               - target_world_m).reshape(-1, 3)
-        r = np.repeat(m.geom_size[ids, 0], self._cone_offsets.shape[1])
-        lp = np.linalg.norm(pts, axis=1)
+        return bool(self._in_cone(np.asarray(target_world_m, float)[None],
+                                  np.asarray(camera_world_m, float)[None],
+                                  d.geom_xpos[ids][None], d.geom_xmat[ids][None],
+                                  half_angle_deg)[0])
+
+    # The lab's per-tick metrics, vectorised over ticks: a state is copied each tick
+    # (metric_state, a few microseconds) and the metrics of all of them are computed at once
+    # (metrics): the same numbers as the calls above at each tick, at a fraction of the cost.
+    def metric_state(self) -> np.ndarray:
+        """This instant's state behind :class:`TickMetrics` as one flat array (a copy): the
+        bone's pose, the camera's position, the tool tip and the LWR4+'s collision geoms."""
+        if self._ee_site < 0:
+            raise ValueError("the lab's metrics need the LWR4+; this scene has none")
+        d, ids = self._sim.data, self._lwr_geom_ids
+        return np.concatenate((d.xpos[self._bone], d.xmat[self._bone], d.cam_xpos[self._cam],
+                               d.site_xpos[self._ee_site], d.geom_xpos[ids].ravel(),
+                               d.geom_xmat[ids].ravel()))
+
+    def metrics(self, states: np.ndarray, half_angle_deg: float = 15.0) -> TickMetrics:
+        """:class:`TickMetrics` of (T, K) rows of :meth:`metric_state` (T may be 1)."""
+        states = np.asarray(states, dtype=float)
+        n = len(self._lwr_geom_ids)
+        if states.ndim != 2 or states.shape[1] != 18 + 12 * n:
+            raise ValueError(f"metric states must be (T, {18 + 12 * n}) rows of metric_state(), "
+                             f"got shape {states.shape}")
+        T = len(states)
+        R = states[:, 3:12].reshape(T, 3, 3)
+        c = self._sim.scene.bone_centre_local_m
+        target = (R[:, :, 0] * c[0] + R[:, :, 1] * c[1] + R[:, :, 2] * c[2]) + states[:, :3]
+        cam, tip = states[:, 12:15], states[:, 15:18]
+        pos = states[:, 18:18 + 3 * n].reshape(T, n, 3)
+        xmat = states[:, 18 + 3 * n:].reshape(T, n, 9)
+        rows = self._ee_rows
+        clearance = self._clearances(target, cam, pos[:, rows], xmat[:, rows])
+        return TickMetrics(target, cam, tip, clearance,
+                           self._in_cone(target, cam, pos, xmat, half_angle_deg))
+
+    def _clearances(self, p0: np.ndarray, p1: np.ndarray, pos: np.ndarray,
+                    xmat: np.ndarray) -> np.ndarray:
+        """(T,) end-effector clearances [m] of the segments p0-p1 (T, 3), its geoms at ``pos``
+        (T, k, 3) with rotations ``xmat`` (T, k, 9)."""
+        radius, half = self._ee_shape[:, 0], self._ee_shape[:, 1]
+        z = xmat[:, :, [2, 5, 8]]  # each geom's axis
+        q0 = pos - half[None, :, None] * z
+        q1 = pos + half[None, :, None] * z
+        gaps = segment_distances_m(p0[:, None], p1[:, None], q0, q1) - radius
+        return np.maximum(0.0, gaps.min(axis=1))
+
+    def _in_cone(self, target: np.ndarray, cam: np.ndarray, pos: np.ndarray, xmat: np.ndarray,
+                 half_angle_deg: float) -> np.ndarray:
+        """(T,) bool of :meth:`obstacle_in_cone` for targets and cameras (T, 3), the LWR4+'s
+        geoms at ``pos`` (T, n, 3) with rotations ``xmat`` (T, n, 9)."""
+        a = cam - target
+        la = np.sqrt(np.sum(a * a, axis=1))[:, None]
+        axis = xmat[:, :, [2, 5, 8]]  # each geom's z axis in world
+        pts = (pos[:, :, None, :] + self._cone_offsets[None, :, :, None] * axis[:, :, None, :]
+               - target[:, None, None, :]).reshape(len(a), -1, 3)
+        lp = np.sqrt(np.sum(pts * pts, axis=2))
         ok = (lp < la) & (lp >= 1e-6)
-        if not ok.any():
-            return False
-        pts, r, lp = pts[ok], r[ok], lp[ok]
-        ang = np.arccos(np.clip(pts @ a / (lp * la), -1.0, 1.0))
-        return bool(np.any(ang - np.arcsin(np.minimum(1.0, r / lp))
-                           < math.radians(half_angle_deg)))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cos = np.einsum("tpk,tk->tp", pts, a) / (lp * la)
+            ang = np.arccos(np.clip(cos, -1.0, 1.0))
+            wide = np.arcsin(np.minimum(1.0, self._cone_radii[None] / lp))
+        return np.any(ok & (ang - wide < math.radians(half_angle_deg)), axis=1)
 
     def obstacle_geoms(self) -> list[GeomState]:
         """The obstacle arm's collision geometry, posed in world."""

@@ -12,6 +12,7 @@ from controllers.escape import (
     PLANNER_NAMES,
     CameraSphereState,
     angle_between_deg,
+    angles_between_deg,
     escape_normal,
     get_planner,
     greedy_escape_axis,
@@ -305,3 +306,30 @@ def test_obstacle_angular_velocity_edge_cases():
         obstacle_angular_velocity(b, b, 0.0)
     with pytest.raises(ValueError, match=r"^b_prev_m and b_now_m are opposite"):
         obstacle_angular_velocity(b, -b, 0.01)
+
+
+# ------------------------------------------------------------------------- angles, row by row
+def test_angles_between_rows_are_the_scalar_floats():
+    rng = np.random.default_rng(RNG_SEED + 40)
+    u, v = rng.normal(size=(2, 2000, 3))
+    v[::5] = 3.0 * u[::5]  # parallel: 0 deg
+    v[::7] = -2.0 * u[::7]  # opposite: 180 deg
+    v[::11] = u[::11] + 1e-9 * rng.normal(size=(len(u[::11]), 3))  # nearly parallel
+    got = angles_between_deg(u, v)
+    assert got.shape == (2000,)
+    np.testing.assert_array_equal(got, [angle_between_deg(a, b) for a, b in zip(u, v, strict=True)])
+    assert angles_between_deg(u[0], v[0]) == angle_between_deg(u[0], v[0])  # one row: a scalar
+
+
+def test_angles_between_a_zero_or_non_finite_vector_are_nan():
+    u = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [np.nan, 0.0, 1.0]])
+    v = np.array([[0.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    got = angles_between_deg(u, v)
+    assert got[0] == 90.0
+    assert np.isnan(got[1:]).all()
+
+
+def test_angles_between_needs_rows_of_three():
+    with pytest.raises(ValueError) as e:
+        angles_between_deg(np.zeros((4, 2)), np.ones((4, 3)))
+    assert str(e.value) == "angles_between_deg needs (..., 3) arrays, got shapes (4, 2) and (4, 3)"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim.truth import segment_distance_m
+from sim.truth import segment_distance_m, segment_distances_m
 
 
 def _brute(p0, p1, q0, q1, n=801):
@@ -153,3 +153,92 @@ def test_obstacle_in_cone_matches_the_per_geom_reference():
         assert got == _in_cone_reference(truth, target, cam)
         seen.add(got)
     assert seen == {True, False}  # both answers were exercised
+
+
+def test_segment_distances_rows_are_the_scalar_floats():
+    rng = np.random.default_rng(11)
+    P = rng.normal(size=(3000, 4, 3))
+    P[::7, 1] = P[::7, 0]  # p a point
+    P[::11, 3] = P[::11, 2]  # q a point
+    P[::13, 3] = P[::13, 2] + 1e-10  # q nearly a point
+    P[::17, 1] = P[::17, 0] + 2.0 * (P[::17, 3] - P[::17, 2])  # parallel
+    got = segment_distances_m(P[:, 0], P[:, 1], P[:, 2], P[:, 3])
+    np.testing.assert_array_equal(got, [segment_distance_m(*p) for p in P])
+    # broadcast: one segment against many
+    many = segment_distances_m(P[0, 0], P[0, 1], P[:, 2], P[:, 3])
+    np.testing.assert_array_equal(many, [segment_distance_m(P[0, 0], P[0, 1], *p[2:]) for p in P])
+
+
+def _clearance_reference(truth, p0, p1):
+    """end_effector_clearance_m written out per geom with the scalar segment distance."""
+    best = np.inf
+    m, d = truth._sim.model, truth._sim.data
+    for g in truth._ee_geom_ids:
+        axial = int(m.geom_type[g]) in (3, 5)
+        radius = float(m.geom_size[g, 0]) if axial else float(m.geom_rbound[g])
+        half = float(m.geom_size[g, 1]) if axial else 0.0
+        c, z = d.geom_xpos[g], d.geom_xmat[g].reshape(3, 3)[:, 2]
+        best = min(best, segment_distance_m(p0, p1, c - half * z, c + half * z) - radius)
+    return max(0.0, best)
+
+
+def test_tick_metrics_match_the_per_tick_truth():
+    """GroundTruth.metrics over many stored states gives, row by row, what the per-instant
+    calls give at each of those instants."""
+    import mujoco
+
+    import sim  # noqa: F401
+    from sim.scene import build_scene
+    from sim.simulation import Simulation
+    from sim.truth import GroundTruth
+
+    s = Simulation(build_scene())
+    truth = GroundTruth(s)
+    rng = np.random.default_rng(7)
+    lwr = [j for j in range(s.model.njnt)
+           if mujoco.mj_id2name(s.model, mujoco.mjtObj.mjOBJ_JOINT, j).startswith("lwr4/")]
+    states, expected = [], []
+    for _ in range(150):
+        for j in lwr:
+            s.data.qpos[s.model.jnt_qposadr[j]] = rng.uniform(-1.5, 1.5)
+        mujoco.mj_kinematics(s.model, s.data)
+        if rng.random() < 0.5:  # the bone moved under the tool: the line of sight touches it
+            T = truth.T_world_bone
+            T[:3, 3] += truth.obstacle_tip_world_m + rng.normal(0.0, 0.03, 3) \
+                - truth.target_world_m
+            truth.set_bone_pose(T)
+        mujoco.mj_camlight(s.model, s.data)
+        target, cam = truth.target_world_m, truth.T_world_cam[:3, 3]
+        states.append(truth.metric_state())
+        expected.append((target, cam, truth.obstacle_tip_world_m,
+                         _clearance_reference(truth, target, cam),
+                         _in_cone_reference(truth, target, cam)))
+    m = truth.metrics(np.array(states))
+    tgt, cam, tip, clear, cone = (np.array(x) for x in zip(*expected, strict=True))
+    np.testing.assert_allclose(m.target_m, tgt, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(m.camera_m, cam)
+    np.testing.assert_array_equal(m.tip_m, tip)
+    np.testing.assert_allclose(m.clearance_m, clear, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(m.in_cone, cone)
+    assert 0 < cone.sum() < len(cone) and (clear == 0).any() and (clear > 0).any()
+    one = truth.metrics(np.array(states[:1]))  # one row alone: the same floats
+    assert one.clearance_m[0] == m.clearance_m[0] and one.in_cone[0] == m.in_cone[0]
+
+
+def test_tick_metrics_refuse_states_of_another_shape(truth):
+    n = 18 + 12 * len(truth._lwr_geom_ids)
+    with pytest.raises(ValueError) as e:
+        truth.metrics(np.zeros((4, 5)))
+    assert str(e.value) == (f"metric states must be (T, {n}) rows of metric_state(), got "
+                            "shape (4, 5)")
+
+
+def test_metric_state_needs_the_lwr4():
+    import sim  # noqa: F401
+    from sim.scene import SceneConfig, build_scene
+    from sim.simulation import Simulation
+    from sim.truth import GroundTruth
+
+    t = GroundTruth(Simulation(build_scene(SceneConfig(with_lwr4=False))))
+    with pytest.raises(ValueError, match="the lab's metrics need the LWR4\\+; this scene has none"):
+        t.metric_state()
