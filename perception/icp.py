@@ -86,9 +86,10 @@ class NearestSampleGrid:
         diff = self.points_m.take(cand, axis=0)
         diff -= p_m.take(rows, axis=0)[:, None, :]
         d2 = np.einsum("ijk,ijk->ij", diff, diff)
-        best = d2.argmin(axis=1)[:, None]
-        j = np.take_along_axis(cand, best, axis=1)[:, 0]
-        d = np.sqrt(np.take_along_axis(d2, best, axis=1)[:, 0])
+        best = d2.argmin(axis=1)  # each row's best column, as a flat index (faster than
+        best += np.arange(0, d2.size, d2.shape[1])  # take_along_axis: ~60 us of ~500 a query)
+        j = cand.take(best)
+        d = np.sqrt(d2.take(best))
         ok = d <= self.max_distance_m
         return rows.compress(ok), j.compress(ok), d.compress(ok)
 

@@ -391,7 +391,12 @@ def tre_sigma(points_bone: np.ndarray, normals_bone: np.ndarray, sigma_m: float,
         return math.inf
     c = model.centre_m  # about the centre: better conditioned than a far-away file origin
     p = points_bone - c
-    J = np.hstack([np.cross(p, normals_bone), normals_bone])
+    n = normals_bone
+    J = np.empty((len(p), 6))  # [p × n, n] per row, written out (np.cross + hstack: 3x slower)
+    J[:, 0] = p[:, 1] * n[:, 2] - p[:, 2] * n[:, 1]
+    J[:, 1] = p[:, 2] * n[:, 0] - p[:, 0] * n[:, 2]
+    J[:, 2] = p[:, 0] * n[:, 1] - p[:, 1] * n[:, 0]
+    J[:, 3:] = n
     H = J.T @ J
     try:
         cov = sigma_m**2 * np.linalg.inv(H)
