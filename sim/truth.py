@@ -30,6 +30,7 @@ class GeomState:
 
 
 # Geom types with an axis (half-length in size[1]): drawn along it, tested along it.
+_BOX_SIGNS = np.array([[x, y, z] for x in (-1.0, 1.0) for y in (-1.0, 1.0) for z in (-1.0, 1.0)])
 _AXIAL_TYPES = (int(mujoco.mjtGeom.mjGEOM_CAPSULE), int(mujoco.mjtGeom.mjGEOM_CYLINDER))
 
 
@@ -164,7 +165,7 @@ class GroundTruth:
         self._geom_body_name = names
         self._geom_root = np.array([labels[r] for r in roots], dtype=int)
         self._geom_robot = np.array([r in ("iiwa14", "lwr4") for r in roots])
-        self._alone: tuple[tuple, np.ndarray] | None = None  # (pose key, bone-only depth)
+        self._alone: tuple | None = None  # (pose key, window, bone-only depth there)
 
     @property
     def T_world_bone(self) -> np.ndarray:
@@ -315,32 +316,50 @@ class GroundTruth:
         that the camera sees now [0, 1]; 0 when the bone is out of view.
 
         From two clean depth renders: the scene's (the one behind the last sensor frame when it
-        is of this instant) and the bone's alone. A bone pixel is seen where both agree to
-        0.1 mm (the same triangles under the same transform rasterise to the same depth); the
-        segmentation render gives the same counts but costs two colour read-backs.
+        is of this instant) and the bone's alone, the latter only in the image block its
+        bounding boxes project to. A bone pixel is seen where both agree to 0.1 mm (the same
+        triangles under the same transform rasterise to the same depth); the segmentation
+        render gives the same counts but costs two colour read-backs.
         """
         cam = self._sim.camera
         d = self._sim.data
-        scene = cam.clean_depth_now(d)
-        alone = self._bone_alone_depth(cam, d)
+        window, alone = self._bone_alone_depth(cam, d)
+        if window is None:
+            return 0.0
         bone_px = alone > 0
         n_alone = np.count_nonzero(bone_px)
         if n_alone == 0:
             return 0.0
+        r0, r1, c0, c1 = window
+        scene = cam.clean_depth_now(d)[r0:r1, c0:c1]
         seen = np.count_nonzero(np.abs(scene[bone_px] - alone[bone_px]) <= 1e-4)
         return seen / n_alone
 
-    def _bone_alone_depth(self, cam, d) -> np.ndarray:
-        """The bone-only clean depth render, reused while the camera and the bone's geoms are
-        exactly where they were at the last one (it would render the same image: a static
-        camera re-rendered it on every call, 1.2-1.5 ms each at 320x240)."""
+    def _bone_alone_depth(self, cam, d) -> tuple[tuple | None, np.ndarray | None]:
+        """(the image block of the bone, the bone-only clean depth there), reused while the
+        camera and the bone's geoms are exactly where they were at the last one (it would
+        render the same image: a static camera re-rendered it on every call, 1.2-1.5 ms each
+        at 320x240). The block, from the bone geoms' boxes, cut the render of a moving camera
+        from 2.2 to 1.4 ms at 320x240 and from 3.8 to 1.7 ms at 640x480 (measured, the lab's
+        crossing, with the same bone pixels as the whole image's)."""
         ids = self.bone_geom_ids()
         key = (id(cam), np.concatenate([d.cam_xpos[self._cam], d.cam_xmat[self._cam],
                                         d.geom_xpos[ids].ravel(),
                                         d.geom_xmat[ids].ravel()]).tobytes())
         if self._alone is None or self._alone[0] != key:
-            self._alone = (key, cam.render_clean(d, only_geoms=ids))
-        return self._alone[1]
+            window = cam.window_of(d, self._bone_box_corners_world(d, ids))
+            alone = None if window is None else cam.render_clean(d, only_geoms=ids,
+                                                                 window=window)
+            self._alone = (key, window, alone)
+        return self._alone[1], self._alone[2]
+
+    def _bone_box_corners_world(self, d, ids: np.ndarray) -> np.ndarray:
+        """(8 n, 3) corners of the bone geoms' bounding boxes (``geom_aabb``, in each geom's
+        frame) in world [m]."""
+        aabb = self._sim.model.geom_aabb[ids]  # (n, 6): centre, half-sizes
+        corners = aabb[:, None, :3] + aabb[:, None, 3:] * _BOX_SIGNS[None]  # (n, 8, 3)
+        R = d.geom_xmat[ids].reshape(-1, 3, 3)
+        return (np.einsum("nij,nkj->nki", R, corners) + d.geom_xpos[ids][:, None]).reshape(-1, 3)
 
     def bone_geom_ids(self) -> np.ndarray:
         m = self._sim.model

@@ -367,9 +367,9 @@ def test_visible_bone_fraction_renders_the_bone_alone_again_only_after_a_move(la
     render = cam.render_clean
     alone_renders = []
 
-    def counted(data, only_geoms=None):
+    def counted(data, only_geoms=None, window=None):
         alone_renders.append(only_geoms is not None)
-        return render(data, only_geoms)
+        return render(data, only_geoms, window)
 
     cam.render_clean = counted
     first = truth.visible_bone_fraction()
@@ -410,6 +410,103 @@ def test_visible_bone_fraction_drops_when_the_obstacle_covers_the_bone(lab):
     alone = np.count_nonzero(np.isin(sim.camera.render_segmentation(sim.data, bone), bone))
     assert frac == pytest.approx(seen / alone, abs=0.02)
     sim.close()
+
+
+def _camera_moves(sim, rng, scale=0.08):
+    """Turn the iiwa's joints a little (the camera moves) and update cam_xpos."""
+    adr = sim.arms["iiwa"].qpos_adr
+    sim.data.qpos[adr] = sim.scene.home_qpos[adr] + rng.uniform(-scale, scale, len(adr))
+    mujoco.mj_forward(sim.model, sim.data)
+
+
+def test_a_window_renders_the_same_pixels_as_the_whole_image(lab):
+    sim = Simulation(lab, SimConfig(resolution=(320, 240)))
+    truth = GroundTruth(sim)
+    cam, bone = sim.camera, truth.bone_geom_ids()
+    rng = np.random.default_rng(4)
+    for _ in range(12):
+        _camera_moves(sim, rng)
+        for only in (None, bone):
+            whole = cam.render_clean(sim.data, only_geoms=only).copy()
+            r0, c0 = int(rng.integers(0, 200)), int(rng.integers(0, 280))
+            win = (r0, r0 + int(rng.integers(1, 240 - r0 + 1)), c0,
+                   c0 + int(rng.integers(1, 320 - c0 + 1)))
+            block = cam.render_clean(sim.data, only_geoms=only, window=win)
+            want = whole[win[0]:win[1], win[2]:win[3]]
+            assert block.shape == want.shape
+            assert np.array_equal(block > 0, want > 0)  # the same pixels covered
+            np.testing.assert_allclose(block, want, rtol=0, atol=1e-5)
+    assert np.array_equal(cam.render_clean(sim.data, window=(0, 240, 0, 320)),
+                          cam.render_clean(sim.data))
+    sim.close()
+
+
+def test_the_bone_window_holds_every_bone_pixel_and_the_same_visible_fraction(lab):
+    sim = Simulation(lab, SimConfig(resolution=(320, 240)))
+    truth = GroundTruth(sim)
+    cam, bone = sim.camera, truth.bone_geom_ids()
+    rng = np.random.default_rng(6)
+    start, end = crossing_line(truth.target_world_m, truth.T_world_cam[:3, 3], 0.25)
+    sim.add_agent(LineFollower(sim, LineMotion(tuple(start), tuple(end), 0.4), 3.0))
+    fractions = []
+    for _ in range(15):  # the LWR4+ crossing, the camera moving
+        for _ in range(8):
+            sim.step()
+        _camera_moves(sim, rng, 0.05)
+        alone = cam.render_clean(sim.data, only_geoms=bone)
+        r0, r1, c0, c1 = cam.window_of(sim.data, truth._bone_box_corners_world(sim.data, bone))
+        rows, cols = np.nonzero(alone > 0)
+        assert rows.min() >= r0 and rows.max() < r1 and cols.min() >= c0 and cols.max() < c1
+        assert (r1 - r0) * (c1 - c0) < 0.25 * alone.size  # a small part of the image
+        # the fraction as before the window: both whole images
+        scene = cam.render_clean(sim.data)
+        px = alone > 0
+        whole = np.count_nonzero(np.abs(scene[px] - alone[px]) <= 1e-4) / px.sum()
+        fractions.append(truth.visible_bone_fraction())
+        assert fractions[-1] == whole
+    assert min(fractions) < 0.9 < max(fractions)  # the obstacle hid part of the bone
+    sim.close()
+
+
+def test_window_of_points_behind_or_beside_the_camera(lab):
+    sim = Simulation(lab, SimConfig(resolution=(320, 240)))
+    cam = sim.camera
+    c = sim.data.cam_xpos[cam.camera_id]
+    R = sim.data.cam_xmat[cam.camera_id].reshape(3, 3)
+    ahead = c + R @ np.array([0.0, 0.0, -1.0])  # on the optical axis, 1 m out
+    r0, r1, c0, c1 = cam.window_of(sim.data, ahead[None], margin_px=0)
+    assert (r0, r1, c0, c1) == (120, 121, 160, 161)  # the pixel at the principal point
+    behind = c + R @ np.array([0.0, 0.0, 0.5])
+    assert cam.window_of(sim.data, np.stack([ahead, behind])) == (0, 240, 0, 320)
+    beside = c + R @ np.array([5.0, 0.0, -1.0])  # far right of the view
+    assert cam.window_of(sim.data, beside[None]) is None
+    sim.close()
+
+
+@pytest.mark.parametrize(("window", "message"), [
+    ((0, 0, 0, 10), "window (0, 0, 0, 10) must satisfy 0 <= row0 < row1 <= 240 and "
+                    "0 <= col0 < col1 <= 320"),
+    ((0, 10, 5, 321), "window (0, 10, 5, 321) must satisfy 0 <= row0 < row1 <= 240 and "
+                      "0 <= col0 < col1 <= 320"),
+    ((0, 10), "window (0, 10) must be (row0, row1, col0, col1)"),
+])
+def test_bad_windows(window, message):
+    from sim.camera import check_window
+
+    with pytest.raises(ValueError) as e:
+        check_window(window, 320, 240)
+    assert str(e.value) == message
+
+
+def test_sub_frustum_splits_the_near_plane_into_pixels():
+    from sim.camera import sub_frustum
+
+    full = (0.0, 0.4, -0.3, 0.3)  # center, halfwidth, bottom, top: 0.8 x 0.6 over 8 x 6 px
+    assert sub_frustum(*full, 8, 6, (0, 6, 0, 8)) == pytest.approx(full)
+    # the left half: centre at -0.2; the top two rows (image rows 0-1): y from 0.1 to 0.3
+    assert sub_frustum(*full, 8, 6, (0, 2, 0, 4)) == pytest.approx((-0.2, 0.2, 0.1, 0.3))
+    # one pixel, bottom right: x 0.3-0.4, y -0.3 to -0.2
+    assert sub_frustum(*full, 8, 6, (5, 6, 7, 8)) == pytest.approx((0.35, 0.05, -0.3, -0.2))
 
 
 def test_frustum_culling_leaves_the_depth_image_unchanged(lab):
