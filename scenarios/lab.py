@@ -41,9 +41,9 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.escape import angles_between_deg
+from controllers.escape import angle_between_deg, angles_between_deg
 from scenarios import common
-from sim.truth import TickMetrics, segment_distances_m
+from sim.truth import TickMetrics, segment_distance_m, segment_distances_m
 
 NAME = "lab"
 HELP = "the paper's lab experiment: register, track, watch the cone, escape the LWR4+"
@@ -235,7 +235,6 @@ class PlannerRun:
         self._fk_cache = None
         self._states: list[np.ndarray] = []  # GroundTruth.metric_state() of every tick
         self._q: list[np.ndarray] = []  # the iiwa's joint positions of every tick [rad]
-        self._tick_cache: tuple[int, TickMetrics] | None = None
         self.X = T_E_C
         # The registration error's vertices: an evenly strided subset of at most TRE_VERTICES
         # of the model's. On the knee phantom (23k vertices) its mean differed from the full
@@ -317,14 +316,6 @@ class PlannerRun:
         if self._fk_cache is None or self._fk_cache[0] != key:
             self._fk_cache = (key, self.arm.flange(q))
         return self._fk_cache[1]
-
-    def tick_metrics(self) -> TickMetrics:
-        """The truth metrics of the latest tick's state alone (one row; the recording logs
-        them as the run goes, the summary computes all ticks at once in :meth:`finish`)."""
-        n = len(self._states)
-        if self._tick_cache is None or self._tick_cache[0] != n:
-            self._tick_cache = (n, self.truth.metrics(self._states[-1][None]))
-        return self._tick_cache[1]
 
     def _flange(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         st = self._fk(q)
@@ -529,17 +520,19 @@ def _make_ik(kind: str, scene):
 
 
 def _record_plots(rec, run: PlannerRun, prefix: str) -> None:
-    s, m = run.series, run.tick_metrics()
-    tip, angle = _tip_and_angle(m)
-    values = {f"{prefix}los_distance_m": float(m.clearance_m[0]),
-              f"{prefix}los_tip_distance_m": float(tip[0]),
-              f"{prefix}angle_ab_deg": float(angle[0]),
+    # This tick's metrics, one instant with the plain-float functions (the series gets the
+    # same floats from finish's vectorised pass over all ticks; tests hold them equal).
+    s, tr = run.series, run.truth
+    target, cam, tip = tr.target_world_m, tr.T_world_cam[:3, 3], tr.obstacle_tip_world_m
+    values = {f"{prefix}los_distance_m": tr.end_effector_clearance_m(target, cam),
+              f"{prefix}los_tip_distance_m": segment_distance_m(tip, tip, target, cam),
+              f"{prefix}angle_ab_deg": angle_between_deg(cam - target, tip - target),
               f"{prefix}registration_error_mm": s.reg_err_mm[-1]}
     if s.visible:
         values[f"{prefix}visible_fraction"] = s.visible[-1]
     obs = run.last_obs
     values[f"{prefix}obstacle_detected"] = float(obs is not None and obs.present)
-    values[f"{prefix}obstacle_in_cone_truth"] = float(m.in_cone[0])
+    values[f"{prefix}obstacle_in_cone_truth"] = float(tr.obstacle_in_cone(target, cam))
     values[f"{prefix}tracking"] = float(run.T_cb is not None)
     rec.log_scalars(run.sim.time_s, **{k: v for k, v in values.items() if math.isfinite(v)})
 

@@ -210,6 +210,8 @@ def test_tick_metrics_match_the_per_tick_truth():
         mujoco.mj_camlight(s.model, s.data)
         target, cam = truth.target_world_m, truth.T_world_cam[:3, 3]
         states.append(truth.metric_state())
+        assert truth.end_effector_clearance_m(target, cam) == _clearance_reference(truth, target,
+                                                                                   cam)
         expected.append((target, cam, truth.obstacle_tip_world_m,
                          _clearance_reference(truth, target, cam),
                          _in_cone_reference(truth, target, cam)))
