@@ -30,8 +30,9 @@ class GeomState:
 
 
 # Geom types with an axis (half-length in size[1]): drawn along it, tested along it.
-_BOX_SIGNS = np.array([[x, y, z] for x in (-1.0, 1.0) for y in (-1.0, 1.0) for z in (-1.0, 1.0)])
 _AXIAL_TYPES = (int(mujoco.mjtGeom.mjGEOM_CAPSULE), int(mujoco.mjtGeom.mjGEOM_CYLINDER))
+# The 8 corners of a box as signs of its half-sizes.
+_BOX_SIGNS = np.array([[x, y, z] for x in (-1.0, 1.0) for y in (-1.0, 1.0) for z in (-1.0, 1.0)])
 
 
 def _xyz(v) -> list[float]:
@@ -118,7 +119,7 @@ def segment_distances_m(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray,
 
 class TickMetrics(NamedTuple):
     """The truth behind the lab's per-tick metrics, one row per state of
-    :meth:`GroundTruth.metric_states` (world frame)."""
+    :meth:`GroundTruth.metric_state` (world frame)."""
 
     target_m: np.ndarray  # (T, 3) the bone centre [m]
     camera_m: np.ndarray  # (T, 3) the depth camera's origin [m]
