@@ -360,3 +360,23 @@ def test_speckle_noise_alone_never_raises_an_obstacle(lab):
         worst = max(worst, obs.n_points)
         assert not obs.present and not obs.detected and not obs.near_limit_evidence, i
     assert worst < ConeWatchConfig().min_points
+
+
+def test_erode_is_the_box_erosion_written_out():
+    from perception.cone import _erode
+
+    def brute(mask, r):
+        h, w = mask.shape
+        out = np.zeros_like(mask)
+        for i in range(h):
+            for j in range(w):
+                if r <= i < h - r and r <= j < w - r:
+                    out[i, j] = mask[i - r: i + r + 1, j - r: j + r + 1].all()
+        return out
+
+    rng = np.random.default_rng(12)
+    for _ in range(300):
+        h, w = (int(v) for v in rng.integers(1, 25, 2))
+        r = int(rng.integers(0, 4))
+        m = rng.random((h, w)) < rng.uniform(0.5, 0.99)
+        np.testing.assert_array_equal(_erode(m, r), brute(m, r) if r else m)
