@@ -402,6 +402,21 @@ def test_recorder_arguments_are_checked(tmp_path):
         R.Recorder("t", save_path=tmp_path / "a.rrd", config=R.RecorderConfig(pose_batch_frames=0))
 
 
+def test_the_transform_check_accepts_and_refuses_as_allclose_does(tmp_path):
+    rng = np.random.default_rng(8)
+    for _ in range(2000):
+        b = np.eye(3) if rng.random() < 0.5 else rng.normal(size=(3, 3))
+        a = b + rng.normal(size=(3, 3)) * 10 ** rng.uniform(-12, 0)
+        for atol in (1e-9, 1e-6):
+            assert R._allclose_finite(a, b, atol) == np.allclose(a, b, atol=atol)
+    T = np.eye(4)
+    T[3, 3] = 1.0 + 2e-5  # outside allclose's rtol: refused
+    with pytest.raises(ValueError, match=r"^T last row must be \[0, 0, 0, 1\]"):
+        R._check_transform("T", T)
+    T[3, 3] = 1.0 + 5e-6  # inside it: accepted, as before
+    R._check_transform("T", T)
+
+
 def test_logging_arguments_are_checked(tmp_path, model):
     data = mujoco.MjData(model)
     with R.Recorder("t", save_path=tmp_path / "bad.rrd") as rec:
