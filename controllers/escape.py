@@ -92,7 +92,8 @@ def angle_between_deg(u: np.ndarray, v: np.ndarray) -> float:
 
 def angles_between_deg(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """:func:`angle_between_deg` of each row of (..., 3) arrays (broadcast) [deg]: the same
-    arithmetic element by element, so each row gives the scalar function's float (tested);
+    arithmetic element by element, so each row gives the scalar function's value to the last
+    bit or two (numpy's arctan2 may run SIMD code that rounds unlike libm's, e.g. on AVX-512);
     NaN where either vector is zero or not finite."""
     u, v = np.asarray(u, dtype=float), np.asarray(v, dtype=float)
     if u.shape[-1:] != (3,) or v.shape[-1:] != (3,):

@@ -408,6 +408,10 @@ class PlannerRun:
         m = self.truth.metrics(np.array(self._states))
         s.los_m = m.clearance_m.tolist()
         tip, angle = _tip_and_angle(m)
+        bad = np.flatnonzero(np.isnan(angle))
+        if len(bad):  # the per-tick code raised there too: angle(a, b) is undefined
+            raise ValueError(f"angle(a, b) is undefined at t={s.t_s[bad[0]]:.3f} s: the tool tip "
+                             "or the camera is at the bone centre")
         s.tip_m, s.angle_deg = tip.tolist(), angle.tolist()
         d = m.tip_m - self.crossing_centre
         s.in_crossing = (np.sqrt(np.sum(d * d, axis=1)) <= self.crossing_radius).tolist()
@@ -521,7 +525,8 @@ def _make_ik(kind: str, scene):
 
 def _record_plots(rec, run: PlannerRun, prefix: str) -> None:
     # This tick's metrics, one instant with the plain-float functions (the series gets the
-    # same floats from finish's vectorised pass over all ticks; tests hold them equal).
+    # same values from finish's vectorised pass over all ticks: tests hold them equal to
+    # ~1e-15 m, and in five lab configurations every plotted value was the series' float).
     s, tr = run.series, run.truth
     target, cam, tip = tr.target_world_m, tr.T_world_cam[:3, 3], tr.obstacle_tip_world_m
     values = {f"{prefix}los_distance_m": tr.end_effector_clearance_m(target, cam),

@@ -216,7 +216,8 @@ class GroundTruth:
         end-effector (the tool body's collision geoms: its sphere exactly, its cylinder as a
         capsule, at most its 15 mm radius too near at the flat end), 0 where they overlap.
         None without an LWR4+. Plain floats: one instant is cheap this way (~25 us against
-        ~400 us for one row of :meth:`metrics`, which gives the same float)."""
+        ~400 us for one row of :meth:`metrics`, which gives the same value to the last bits:
+        it places the bone centre with another order of operations)."""
         if not len(self._ee_geom_ids):
             return None
         d = self._sim.data
@@ -248,11 +249,12 @@ class GroundTruth:
 
     # The lab's per-tick metrics, vectorised over ticks: a state is copied each tick
     # (metric_state, a few microseconds) and the metrics of all of them are computed at once
-    # (metrics): the same numbers as the calls above at each tick, at a fraction of the cost.
+    # (metrics): the numbers of the calls above at each tick (to ~1e-15 m: the bone centre is
+    # placed with another order of operations), at a fraction of the cost.
     def metric_state(self) -> np.ndarray:
         """This instant's state behind :class:`TickMetrics` as one flat array (a copy): the
         bone's pose, the camera's position, the tool tip and the LWR4+'s collision geoms."""
-        if self._ee_site < 0:
+        if self._ee_site < 0 or not len(self._ee_geom_ids):
             raise ValueError("the lab's metrics need the LWR4+; this scene has none")
         d, ids = self._sim.data, self._lwr_geom_ids
         return np.concatenate((d.xpos[self._bone], d.xmat[self._bone], d.cam_xpos[self._cam],
@@ -267,6 +269,9 @@ class GroundTruth:
             raise ValueError(f"metric states must be (T, {18 + 12 * n}) rows of metric_state(), "
                              f"got shape {states.shape}")
         T = len(states)
+        if T == 0:
+            empty = np.zeros((0, 3))
+            return TickMetrics(empty, empty, empty, np.zeros(0), np.zeros(0, dtype=bool))
         R = states[:, 3:12].reshape(T, 3, 3)
         c = self._sim.scene.bone_centre_local_m
         target = (R[:, :, 0] * c[0] + R[:, :, 1] * c[1] + R[:, :, 2] * c[2]) + states[:, :3]

@@ -317,8 +317,11 @@ def test_angles_between_rows_are_the_scalar_floats():
     v[::11] = u[::11] + 1e-9 * rng.normal(size=(len(u[::11]), 3))  # nearly parallel
     got = angles_between_deg(u, v)
     assert got.shape == (2000,)
-    np.testing.assert_array_equal(got, [angle_between_deg(a, b) for a, b in zip(u, v, strict=True)])
-    assert angles_between_deg(u[0], v[0]) == angle_between_deg(u[0], v[0])  # one row: a scalar
+    # the same formula; numpy's SIMD arctan2 (AVX-512 builds) may round the last bit otherwise
+    want = [angle_between_deg(a, b) for a, b in zip(u, v, strict=True)]
+    np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-12)
+    assert angles_between_deg(u[0], v[0]) == pytest.approx(angle_between_deg(u[0], v[0]),
+                                                           rel=1e-14)  # one row: a scalar
 
 
 def test_angles_between_a_zero_or_non_finite_vector_are_nan():

@@ -116,3 +116,35 @@ def test_series_round_trip_and_an_old_file_is_refused(tmp_path):
         load_series(old)
     assert str(err.value) == (f"{old} was written by an older regassist (its los_m is the tool "
                               "tip, and it has no tip_m for paper); run it again")
+
+
+def test_a_run_that_fails_keeps_the_metrics_of_the_ticks_it_measured(tmp_path):
+    """PlannerRun.finish runs when a tick raises: the series hold every tick measured so far,
+    computed as a whole run's are."""
+    import argparse
+
+    import numpy as np
+
+    from scenarios import lab
+
+    parser = argparse.ArgumentParser()
+    lab.add_arguments(parser)
+    args = parser.parse_args(["--resolution", "320x240", "--handeye", str(tmp_path / "he.json")])
+    run = lab.PlannerRun(args, "static", None)
+    run.X = run.truth.T_flange_cam  # the true hand-eye: no calibration needed here
+    calls = []
+
+    def control():
+        calls.append(1)
+        if len(calls) > 40:
+            raise RuntimeError("a tick failed")
+
+    run.control = control
+    with pytest.raises(RuntimeError, match="a tick failed"):
+        run.run()
+    s = run.series
+    assert len(s.t_s) == 40 and len(s.reg_err_mm) == 40
+    assert len(s.los_m) == len(s.tip_m) == len(s.angle_deg) == len(s.in_crossing) == 40
+    assert np.all(np.isfinite(s.los_m)) and np.all(np.array(s.angle_deg) > 0.0)
+    assert run.limit_violations == 0
+    run.sim.close()

@@ -225,6 +225,8 @@ def test_tick_metrics_match_the_per_tick_truth():
     assert 0 < cone.sum() < len(cone) and (clear == 0).any() and (clear > 0).any()
     one = truth.metrics(np.array(states[:1]))  # one row alone: the same floats
     assert one.clearance_m[0] == m.clearance_m[0] and one.in_cone[0] == m.in_cone[0]
+    none = truth.metrics(np.zeros((0, len(states[0]))))  # no ticks: empty metrics
+    assert none.target_m.shape == (0, 3) and none.clearance_m.shape == none.in_cone.shape == (0,)
 
 
 def test_tick_metrics_refuse_states_of_another_shape(truth):
