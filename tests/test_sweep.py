@@ -558,10 +558,12 @@ def test_ctrl_c_does_not_wait_for_a_workers_long_run(tmp_path):
     import time
 
     out = tmp_path / "sweep"
-    # The first run goes to the worker: 120 s simulated (~15 s of wall time here), far longer
-    # than the exit may take; this process's own run (10 s simulated) is waited for.
+    # The first run goes to the worker: 600 s simulated (75-200 s of wall time on this
+    # machine, whose speed varied 3x between days), far longer than the exit may take; this
+    # process's own run (10 s simulated, 1-9 s) is waited for. With 120 s and an 8 s limit the
+    # test failed on the slowest day (9.3 s) while the code did what it should.
     argv = [sys.executable, "-m", "scenarios", "sweep", "scene", "--out", str(out), "--grid",
-            "duration=120,10", "--jobs", "2", "--json", "--", "--resolution", "320x240"]
+            "duration=600,10", "--jobs", "2", "--json", "--", "--resolution", "320x240"]
     proc, workers = _start_with_both_lanes_busy(argv, out, tmp_path)
     try:
         time.sleep(1.0)  # both runs well under way
@@ -572,7 +574,7 @@ def test_ctrl_c_does_not_wait_for_a_workers_long_run(tmp_path):
     finally:
         proc.kill()
     assert proc.returncode == 130, err
-    assert waited < 8.0, f"the sweep took {waited:.1f} s to stop"
+    assert waited < 30.0, f"the sweep took {waited:.1f} s to stop"
     assert "waiting for the run in this process to finish" in err
     for pid in workers:
         assert not os.path.exists(f"/proc/{pid}") or \
