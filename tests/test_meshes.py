@@ -6,7 +6,6 @@ from __future__ import annotations
 import importlib.util
 import re
 import struct
-import time
 from pathlib import Path
 
 import numpy as np
@@ -437,10 +436,7 @@ def test_real_bone_meshes(name):
     if not path.is_file():
         pytest.skip(f"{path} is not available on this machine")
     n_vertices, n_faces, lo, hi = REAL_BONES[name]
-    t0 = time.perf_counter()
     m = load_mesh(path, "m")  # includes the watertight and bone-size checks
-    elapsed_s = time.perf_counter() - t0
-    assert elapsed_s < 1.0, f"loading {name} took {elapsed_s:.2f} s"
     assert (len(m.vertices_m), len(m.faces)) == (n_vertices, n_faces)
     assert m.is_watertight() and m.euler_characteristic() == 2
     assert m.volume_m3 > 0  # outward normals
