@@ -43,7 +43,7 @@ import numpy as np
 
 from controllers.escape import angle_between_deg, angles_between_deg
 from scenarios import common
-from sim.truth import TickMetrics, segment_distance_m, segment_distances_m
+from sim.truth import segment_distance_m, segment_distances_m
 
 NAME = "lab"
 HELP = "the paper's lab experiment: register, track, watch the cone, escape the LWR4+"
@@ -155,13 +155,6 @@ def load_series(path: Path) -> dict[str, Series]:
         raise ValueError(f"{path} was written by an older regassist (its los_m is the tool "
                          f"tip, and it has no tip_m for {', '.join(old)}); run it again")
     return out
-
-
-def _tip_and_angle(m: TickMetrics) -> tuple[np.ndarray, np.ndarray]:
-    """Per row: the tool tip's distance to the line-of-sight segment [m] and angle(a, b) [deg]
-    (a = target to camera, b = target to tip)."""
-    tip = segment_distances_m(m.tip_m, m.tip_m, m.target_m, m.camera_m)  # the tip as a point
-    return tip, angles_between_deg(m.camera_m - m.target_m, m.tip_m - m.target_m)
 
 
 def _tre_mm(vertices_T: np.ndarray, T_a: np.ndarray, T_b: np.ndarray) -> float:
@@ -407,7 +400,8 @@ class PlannerRun:
             return
         m = self.truth.metrics(np.array(self._states))
         s.los_m = m.clearance_m.tolist()
-        tip, angle = _tip_and_angle(m)
+        tip = segment_distances_m(m.tip_m, m.tip_m, m.target_m, m.camera_m)  # tip as a point
+        angle = angles_between_deg(m.camera_m - m.target_m, m.tip_m - m.target_m)  # a, b
         bad = np.flatnonzero(np.isnan(angle))
         if len(bad):  # the per-tick code raised there too: angle(a, b) is undefined
             raise ValueError(f"angle(a, b) is undefined at t={s.t_s[bad[0]]:.3f} s: the tool tip "
