@@ -9,10 +9,12 @@ tracking, cone watch, escape planner and IK, and the truth metrics of the summar
 same seed: without recording, and recording to an `.rrd` as `regassist lab` does. It prints the
 real-time factor (simulated s / wall s of the loop; the hand-eye calibration, scene build and
 obstacle plan before it are not counted, the initial registration in the first frame is) and
-the cost of each stage per depth frame. The noise model runs on the pixels a stage reads, when
-it reads them (``sim.depth.NoisyDepth``), so its cost is inside the stage that reads: tracking
-and cone watch their regions, recording the pixels it logs (every other row and column at
-640x480) at its rate; "render" holds the GL render and the frame's random draws. Each set-up
+the cost of each stage per depth frame. The render and the noise model run on the pixels a
+stage reads, when it reads them (``sim.camera.LazyCleanDepth``, ``sim.depth.NoisyDepth``), so
+their cost is inside the stage that reads first: tracking its region (drawn together with the
+cone watch's, predicted from the last frame), recording the pixels it logs (every other row and
+column at 640x480, the whole image drawn) at its rate; "render" holds the frame's random draws
+and the start of the frame. Each set-up
 runs ``--repeat`` times (3), round-robin over the set-ups; it prints the best run's factor and
 stages and every run's factor: repeated runs of the same code on this shared machine moved by
 10-25 %.
@@ -24,7 +26,9 @@ prints each lab factor as a share of that bound beside the targets' share (3/9 a
 the best lab run over the best bound run and, with ``--repeat`` > 1, each round's lab run over
 that round's bound (the bound moved from 4.7x to 7.1x between rounds of one run on 2026-12-21):
 this machine's speed moved by a third between days, and the share tells the code's cost from
-the machine's. With ``--detail`` it also times the parts of the stages where the loop calls
+the machine's. Since 2026-12-22 the lab draws only the image blocks that are read (~8 % of the
+image without recording), so the whole-image render in that bound is no longer a bound on the
+lab: the share is kept as the yardstick of the machine's speed that it was, and can exceed 1. With ``--detail`` it also times the parts of the stages where the loop calls
 them (GL render, noise, the tracker's crop, ICP and verification, global registration,
 physics, the truth metrics) and prints them for each planner's best run without recording.
 Then it runs `regassist lab --duration S` with the default options (640x480, static and

@@ -27,8 +27,9 @@ class DepthFrame:
     """One depth image as the sensor driver delivers it (no ground truth inside).
 
     ``depth`` is the (H, W) float32 planar depth [m], 0 = invalid, as perception reads it: a
-    :class:`~sim.depth.NoisyDepth` from :meth:`DepthCamera.render` (the noise model runs on the
-    regions read, ``depth[r0:r1, c0:c1]``) or a plain array. ``depth_m`` is the whole image.
+    :class:`~sim.depth.NoisyDepth` from :meth:`DepthCamera.render` (the render and the noise
+    model run on the regions read, ``depth[r0:r1, c0:c1]``, so read a frame before the
+    simulation steps on) or a plain array. ``depth_m`` is the whole image.
     """
 
     time_s: float
@@ -217,6 +218,123 @@ class _DepthRenderer:
             self._gl.free()
 
 
+HINT_MARGIN_PX_PER_640 = 8
+"""How far [px at 640 wide] the next frame's reads are expected to lie outside the last
+frame's (:meth:`DepthCamera._hint`). In the lab's crossing the tracker's and cone watch's regions
+moved by at most ~2 px a frame at 640x480 (measured: 2026-12-22); 8 px also covers a faster
+camera, and a read outside costs a second, smaller render, not a wrong pixel."""
+
+
+class StaleFrameError(RuntimeError):
+    """A lazily drawn depth frame was read after the state it shows had changed."""
+
+
+def _state_stamp(data: mujoco.MjData) -> tuple:
+    """What a depth render of ``data`` reads: the time and the geoms' and cameras' poses."""
+    return (float(data.time), data.geom_xpos.tobytes(), data.geom_xmat.tobytes(),
+            data.cam_xpos.tobytes(), data.cam_xmat.tobytes())
+
+
+class LazyCleanDepth:
+    """The clean planar depth [m] of one simulation state, (H, W) float32, 0 = invalid (ground
+    truth), drawn where it is read.
+
+    A block is rendered when a reader first asks for pixels that no earlier render of this
+    state covered, through the sub-frustum of that block (:meth:`DepthCamera.render_clean`
+    with ``window``); a pixel keeps the value it was first drawn with. The first render also
+    covers ``hint``, where the readers are expected (:meth:`DepthCamera._hint`), so one
+    render usually serves the frame. A pixel's depth depends on the block it was drawn in by
+    float rounding only (within 10 um, the same pixels covered: tests/test_scene.py).
+
+    In the lab the tracker and the cone watch read ~6 % of the image: the render took 2.4
+    against 9.3 ms at 640x480 and 1.8 against 5.1 ms at 320x240 (measured 2026-12-22).
+
+    The state must not change before the last read: a read that needs a render after it did
+    raises :class:`StaleFrameError`. ``lazy[r0:r1, c0:c1]`` (positive steps) draws that block
+    and returns a read-only view; ``np.asarray(lazy)`` the whole image.
+    """
+
+    def __init__(self, camera: DepthCamera, data: mujoco.MjData,
+                 hint: Window | None = None) -> None:
+        self._camera, self._data, self._hint = camera, data, hint
+        self._stamp = _state_stamp(data)
+        self._time_s = float(data.time)
+        h, w = camera.height, camera.width
+        self.buffer = np.empty((h, w), dtype=np.float32)  # valid where _drawn
+        self._drawn = np.zeros((h, w), dtype=bool)
+        self._blocks: list[Window] = []  # rendered
+        self.reads: list[Window] = []  # asked for by the sensor frame (sensor_read)
+        self.renders = 0
+
+    shape = property(lambda self: self.buffer.shape)
+    ndim = 2
+    dtype = np.dtype(np.float32)
+
+    @property
+    def drawn_fraction(self) -> float:
+        """The share of the pixels rendered so far [0-1] (a diagnostic)."""
+        return float(self._drawn.mean())
+
+    def sensor_read(self, r0: int, r1: int, c0: int, c1: int) -> None:
+        """Draw the block [r0:r1, c0:c1] for the sensor frame, and note it for the next
+        frame's hint."""
+        self.reads.append((r0, r1, c0, c1))
+        self.ensure(r0, r1, c0, c1)
+
+    def ensure(self, r0: int, r1: int, c0: int, c1: int) -> None:
+        """Draw whatever of the block [r0:r1, c0:c1] is not drawn yet."""
+        for b in self._blocks:
+            if b[0] <= r0 and r1 <= b[1] and b[2] <= c0 and c1 <= b[3]:
+                return
+        if self._drawn[r0:r1, c0:c1].all():
+            return
+        if _state_stamp(self._data) != self._stamp:
+            raise StaleFrameError(
+                f"the depth frame of t={self._time_s:.3f} s was read after the simulation "
+                f"moved on (now t={float(self._data.time):.3f} s); read a frame before "
+                "stepping, or read it whole first (frame.depth_m) to keep it")
+        if not self._blocks and self._hint is not None:
+            h = self._hint
+            r0, r1, c0, c1 = min(r0, h[0]), max(r1, h[1]), min(c0, h[2]), max(c1, h[3])
+        block = self._camera.render_clean(self._data, window=(r0, r1, c0, c1))
+        self.renders += 1
+        out, drawn = self.buffer[r0:r1, c0:c1], self._drawn[r0:r1, c0:c1]
+        if drawn.any():
+            np.copyto(out, block, where=~drawn)
+        else:
+            out[...] = block
+        drawn[...] = True
+        self._blocks.append((r0, r1, c0, c1))
+
+    def __getitem__(self, key):
+        h, w = self.buffer.shape
+        if (isinstance(key, tuple) and len(key) == 2 and all(
+                isinstance(s, slice) and (s.step is None or s.step > 0) for s in key)):
+            rr, cc = range(*key[0].indices(h)), range(*key[1].indices(w))
+            if len(rr) and len(cc):
+                self.ensure(rr[0], rr[-1] + 1, cc[0], cc[-1] + 1)
+            view = self.buffer[key].view()
+        else:
+            self.ensure(0, h, 0, w)
+            view = self.buffer[key]
+        if isinstance(view, np.ndarray):
+            view.flags.writeable = False
+        return view
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        h, w = self.buffer.shape
+        self.ensure(0, h, 0, w)
+        out = self.buffer.view()
+        out.flags.writeable = False
+        if dtype is not None and np.dtype(dtype) != out.dtype:
+            return out.astype(dtype)
+        return out.copy() if copy else out
+
+    def __repr__(self) -> str:
+        h, w = self.buffer.shape
+        return f"LazyCleanDepth({w}x{h}, t={self._time_s:.3f} s, {self.renders} renders)"
+
+
 class DepthCamera:
     """Renders planar depth from a named camera of a compiled model.
 
@@ -252,7 +370,8 @@ class DepthCamera:
                 f"{str(err).splitlines()[0] if str(err) else ''}); {INSTALL_HINT}"
             ) from err
         self._seg_renderer: mujoco.Renderer | None = None
-        self._last_clean: tuple[float, np.ndarray] | None = None
+        # (the state's stamp, the clean depth) behind the last sensor frame
+        self._last_clean: tuple[tuple, np.ndarray | LazyCleanDepth] | None = None
 
     @property
     def width(self) -> int:
@@ -295,19 +414,47 @@ class DepthCamera:
         r1 = min(H, math.floor(float(v.max())) + 1 + margin_px)
         return (r0, r1, c0, c1) if r0 < r1 and c0 < c1 else None
 
-    def render(self, data: mujoco.MjData) -> DepthFrame:
-        """A sensor frame: the clean render, with the noise and validity model applied to the
-        pixels that are read (see :class:`~sim.depth.NoisyDepth`)."""
-        clean = self.render_clean(data)
-        clean.flags.writeable = False  # shared by the frame and the ground truth: never changed
-        self._last_clean = (float(data.time), clean)
-        return DepthFrame(float(data.time), self.noise.frame(clean, self.intrinsics),
+    def render(self, data: mujoco.MjData, lazy: bool = True) -> DepthFrame:
+        """A sensor frame of the state ``data`` is in: the clean depth, with the noise and
+        validity model applied to the pixels that are read (see :class:`~sim.depth.NoisyDepth`).
+
+        ``lazy`` (the default): the clean depth is drawn where the frame is read, too
+        (:class:`LazyCleanDepth`), so every read must come before the state changes; a frame
+        to keep is read whole first (``frame.depth_m``). ``lazy=False`` draws it all now.
+        """
+        if lazy:
+            clean = LazyCleanDepth(self, data, self._hint())
+            buffer, ensure = clean.buffer, clean.sensor_read
+        else:
+            clean = buffer = self.render_clean(data)
+            buffer.flags.writeable = False  # shared by the frame and the ground truth
+            ensure = None
+        self._last_clean = (_state_stamp(data), clean)
+        return DepthFrame(float(data.time), self.noise.frame(buffer, self.intrinsics, ensure),
                           self.intrinsics, self.rays)
 
-    def clean_depth_now(self, data: mujoco.MjData) -> np.ndarray:
-        """The noise-free depth [m] of the state ``data`` is in now: the one behind the last
-        sensor frame if that was rendered at this time, else a fresh render. Ground truth."""
-        if self._last_clean is not None and self._last_clean[0] == float(data.time):
+    def _hint(self) -> Window | None:
+        """Where the next frame will be read, from the last frame's sensor reads: the block
+        that holds those of at most a quarter of the image (perception's regions, not a
+        recording's whole image), grown by ``HINT_MARGIN_PX_PER_640`` (scaled to the width)
+        for their motion between frames; None without such reads."""
+        if self._last_clean is None or not isinstance(self._last_clean[1], LazyCleanDepth):
+            return None
+        W, H = self.width, self.height
+        small = [w for w in self._last_clean[1].reads
+                 if (w[1] - w[0]) * (w[3] - w[2]) <= W * H // 4]
+        if not small:
+            return None
+        m = max(1, round(HINT_MARGIN_PX_PER_640 * W / 640))
+        return (max(0, min(w[0] for w in small) - m), min(H, max(w[1] for w in small) + m),
+                max(0, min(w[2] for w in small) - m), min(W, max(w[3] for w in small) + m))
+
+    def clean_depth_now(self, data: mujoco.MjData):
+        """The noise-free depth [m] of the state ``data`` is in now (ground truth): the one
+        behind the last sensor frame if that shows this state (an array, or a
+        :class:`LazyCleanDepth` that draws what is sliced from it), else a fresh whole
+        render."""
+        if self._last_clean is not None and self._last_clean[0] == _state_stamp(data):
             return self._last_clean[1]
         return self.render_clean(data)
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -283,12 +284,18 @@ class NoisyDepth:
     ``np.asarray(image)`` the whole image, read-only; any other index reads the whole image
     first. The clean render it starts from is ground truth and stays private: a reader only
     ever gets noisy pixels.
+
+    ``ensure(row0, row1, col0, col1)``, if given, is called before the clean pixels of that
+    block (half-open [px]) are read, the block of the pixels to noise grown by the one-pixel
+    neighbourhood the incidence reads: a clean image that is itself made where it is read
+    (``sim.camera.LazyCleanDepth``) fills them then.
     """
 
-    __slots__ = ("_clean", "_draws", "_params", "_k", "_out", "_done", "_whole")
+    __slots__ = ("_clean", "_draws", "_params", "_k", "_out", "_done", "_whole", "_ensure")
 
     def __init__(self, clean_m: np.ndarray, draws: np.ndarray | None, params: XtionNoise,
-                 intrinsics: Intrinsics) -> None:
+                 intrinsics: Intrinsics,
+                 ensure: Callable[[int, int, int, int], None] | None = None) -> None:
         self._clean = clean_m
         self._draws = draws  # (H, W) uint16 indices into the normal quantiles; None: no noise
         self._params = params
@@ -296,6 +303,7 @@ class NoisyDepth:
         self._out = np.empty_like(clean_m)
         self._done: list[tuple[range, range]] = []  # the (rows, columns) computed
         self._whole = False
+        self._ensure = ensure
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -334,6 +342,11 @@ class NoisyDepth:
         return view
 
     def _fill(self, rows: slice, cols: slice) -> None:
+        if self._ensure is not None:  # the clean pixels read: the block and its neighbours
+            h, w = self._clean.shape
+            rr, cc = range(*rows.indices(h)), range(*cols.indices(w))
+            self._ensure(max(0, rr[0] - 1), min(h, rr[-1] + 2), max(0, cc[0] - 1),
+                         min(w, cc[-1] + 2))
         sigma, invalid = _sigma_block(self._params, self._clean, self._k, rows, cols)
         out = self._out[rows, cols]
         if sigma is None:
@@ -404,13 +417,15 @@ class NoiseModel:
         """float32 N(0, 1) draws of ``shape`` from this model's generator (see module note)."""
         return np.take(_normal_quantiles(), self._draws(shape))
 
-    def frame(self, depth_m: np.ndarray, intrinsics: Intrinsics) -> NoisyDepth:
+    def frame(self, depth_m: np.ndarray, intrinsics: Intrinsics,
+              ensure: Callable[[int, int, int, int], None] | None = None) -> NoisyDepth:
         """The noisy image of a clean planar depth image [m], computed where it is read (see
-        :class:`NoisyDepth`); this frame's draws are taken from the generator now. The clean
-        image is kept, not copied: it must not change afterwards."""
+        :class:`NoisyDepth`, also for ``ensure``); this frame's draws are taken from the
+        generator now. The clean image is kept, not copied: a pixel must not change once
+        ``ensure`` has covered it (or at all, without ``ensure``)."""
         z = depth_m.astype(np.float32, copy=False)
         draws = self._draws(z.shape) if self.params.enabled else None
-        return NoisyDepth(z, draws, self.params, intrinsics)
+        return NoisyDepth(z, draws, self.params, intrinsics, ensure)
 
     def apply(self, depth_m: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
         """Return a new noisy depth image: range gating always, noise and grazing if enabled."""

@@ -468,6 +468,103 @@ def test_the_bone_window_holds_every_bone_pixel_and_the_same_visible_fraction(la
     sim.close()
 
 
+
+def _lazy_lab_frame(lab, seed=3):
+    """A 320x240 frame of the lab, the LWR4+ halfway through the crossing, and its sim."""
+    sim = Simulation(lab, SimConfig(resolution=(320, 240), seed=seed))
+    truth = GroundTruth(sim)
+    start, end = crossing_line(truth.target_world_m, truth.T_world_cam[:3, 3], 0.25)
+    sim.add_agent(LineFollower(sim, LineMotion(tuple(start), tuple(end), 0.4), 3.0))
+    for _ in range(60):
+        sim.step()
+    return sim, truth
+
+
+def test_a_lazy_frame_draws_the_blocks_read_and_equals_a_whole_render(lab):
+    from sim.camera import LazyCleanDepth
+
+    sim, _ = _lazy_lab_frame(lab)
+    cam = sim.camera
+    eager = cam.render(sim.data, lazy=False)
+    frame = cam.render(sim.data)  # the same state: the same draws come next with a reseed
+    clean = cam.clean_depth_now(sim.data)
+    assert isinstance(clean, LazyCleanDepth) and clean.renders == 0
+    blocks = [(80, 150, 130, 190), (90, 140, 120, 200), (100, 120, 140, 160)]
+    for r0, r1, c0, c1 in blocks:
+        frame.depth[r0:r1, c0:c1]
+    # one render for the first block, one for the part of the second outside it; the third
+    # lies inside the first
+    assert clean.renders == 2
+    want = np.zeros((240, 320), dtype=bool)  # each block and its one-pixel neighbourhood
+    for r0, r1, c0, c1 in blocks:
+        want[r0 - 1:r1 + 1, c0 - 1:c1 + 1] = True
+    assert clean.drawn_fraction == want.mean()
+    seen = {b: frame.depth[b[0]:b[1], b[2]:b[3]].copy() for b in blocks}
+    whole_clean = cam.render_clean(sim.data)
+    got = np.asarray(clean)  # the rest drawn now; what was drawn keeps its value
+    for r0, r1, c0, c1 in blocks:
+        block = got[r0 - 1:r1 + 1, c0 - 1:c1 + 1]
+        want = whole_clean[r0 - 1:r1 + 1, c0 - 1:c1 + 1]
+        assert np.array_equal(block > 0, want > 0)
+        np.testing.assert_allclose(block, want, rtol=0, atol=1e-5)
+    assert np.array_equal(got > 0, whole_clean > 0)
+    np.testing.assert_allclose(got, whole_clean, rtol=0, atol=1e-5)
+    # the noisy pixels: the eager frame's (a frame's draws do not depend on what is read)
+    cam.noise.reseed(cam.noise.seed)
+    again = cam.render(sim.data)
+    cam.noise.reseed(cam.noise.seed)
+    eager = cam.render(sim.data, lazy=False).depth_m
+    for (r0, r1, c0, c1), block in seen.items():
+        assert np.array_equal(again.depth[r0:r1, c0:c1] > 0, eager[r0:r1, c0:c1] > 0)
+        np.testing.assert_allclose(again.depth[r0:r1, c0:c1], eager[r0:r1, c0:c1],
+                                   rtol=0, atol=1e-4)
+    sim.close()
+
+
+def test_the_next_lazy_frame_draws_the_last_frames_reads_in_one_render(lab):
+    sim, _ = _lazy_lab_frame(lab)
+    cam = sim.camera
+    regions = [(80, 150, 130, 190), (85, 145, 120, 200)]  # the tracker's and the cone's
+    counts = []
+    for _ in range(4):
+        frame = cam.render(sim.data)
+        for r0, r1, c0, c1 in regions:
+            frame.depth[r0:r1, c0:c1]
+        counts.append(cam.clean_depth_now(sim.data).renders)
+        sim.step()
+    assert counts == [2, 1, 1, 1]
+    # a whole-image read (a recording) is no hint: the next frame draws what it reads
+    frame = cam.render(sim.data)
+    np.asarray(frame.depth)
+    sim.step()
+    frame = cam.render(sim.data)
+    frame.depth[80:90, 130:140]
+    assert cam.clean_depth_now(sim.data).drawn_fraction == 12 * 12 / 76800  # and around
+    sim.close()
+
+
+def test_a_lazy_frame_read_after_the_state_changed_is_refused(lab):
+    from sim.camera import StaleFrameError
+
+    sim, _ = _lazy_lab_frame(lab)
+    frame = sim.camera.render(sim.data)
+    frame.depth[80:150, 130:190]
+    t = sim.time_s
+    sim.step()
+    frame.depth[80:150, 130:190]  # drawn before the step: still the frame's own pixels
+    with pytest.raises(StaleFrameError, match=(
+            rf"^the depth frame of t={t:.3f} s was read after the simulation moved on \(now "
+            rf"t={sim.time_s:.3f} s\); read a frame before stepping, or read it whole first "
+            r"\(frame.depth_m\) to keep it$")):
+        frame.depth[0:10, 0:10]
+    kept = sim.camera.render(sim.data)
+    whole = kept.depth_m.copy()
+    sim.step()
+    assert np.array_equal(kept.depth_m, whole)  # read whole first: kept
+    # the ground truth's clean image of a state that moved on is a fresh render
+    assert isinstance(sim.camera.clean_depth_now(sim.data), np.ndarray)
+    sim.close()
+
 def test_window_of_points_behind_or_beside_the_camera(lab):
     sim = Simulation(lab, SimConfig(resolution=(320, 240)))
     cam = sim.camera
