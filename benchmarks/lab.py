@@ -77,8 +77,9 @@ STAGES = ("render", "tracking", "cone watch", "control", "truth metrics", "recor
 DETAIL = (
     ("sim.camera", "_DepthRenderer", "render", "GL render + read-back (incl. the 10 Hz bone-only)"),
     ("sim.depth", "NoiseModel", "frame", "Xtion noise: the frame's draws"),
-    ("sim.depth", "NoisyDepth", "_fill", "Xtion noise: the regions read"),
-    ("perception.tracking", "Tracker", "_crop", "tracking crop"),
+    ("sim.depth", "NoisyDepth", "_fill", "Xtion noise: the regions read (and their render)"),
+    ("sim.depth", None, "_sigma_block", "  the noise model's sigma and validity alone"),
+    ("perception.tracking", "Tracker", "_crop", "tracking crop (and the frame's render, noise)"),
     ("perception.icp", "IcpTarget", "align", "tracking ICP"),
     ("perception.tracking", None, "verify", "tracking verification"),
     ("perception.registration", None, "scene_distances", "  scene distances (all verifications)"),

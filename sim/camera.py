@@ -220,9 +220,10 @@ class _DepthRenderer:
 
 HINT_MARGIN_PX_PER_640 = 8
 """How far [px at 640 wide] the next frame's reads are expected to lie outside the last
-frame's (:meth:`DepthCamera._hint`). In the lab's crossing the tracker's and cone watch's regions
-moved by at most ~2 px a frame at 640x480 (measured: 2026-12-22); 8 px also covers a faster
-camera, and a read outside costs a second, smaller render, not a wrong pixel."""
+frame's (:meth:`DepthCamera._hint`). In the lab's crossing at 0.2 m/s the tracker's and cone
+watch's regions moved by at most 2 px a frame at 640x480 and 1 px at 320x240 (measured:
+2026-12-22); 8 px also covers a faster camera, and a read outside costs a second, smaller
+render, not a wrong pixel."""
 
 
 class StaleFrameError(RuntimeError):
@@ -241,10 +242,10 @@ class LazyCleanDepth:
 
     A block is rendered when a reader first asks for pixels that no earlier render of this
     state covered, through the sub-frustum of that block (:meth:`DepthCamera.render_clean`
-    with ``window``); a pixel keeps the value it was first drawn with. The first render also
-    covers ``hint``, where the readers are expected (:meth:`DepthCamera._hint`), so one
-    render usually serves the frame. A pixel's depth depends on the block it was drawn in by
-    float rounding only (within 10 um, the same pixels covered: tests/test_scene.py).
+    with ``window``); a pixel keeps the value it was first drawn with. The sensor frame's first
+    read covers where its readers are expected (:meth:`DepthCamera._hint`), so one render
+    usually serves the frame. A pixel's depth depends on the block it was drawn in by float
+    rounding only (within 10 um, the same pixels covered: tests/test_scene.py).
 
     In the lab the tracker and the cone watch read ~6 % of the image: the render took 2.4
     against 9.3 ms at 640x480 and 1.8 against 5.1 ms at 320x240 (measured 2026-12-22).
@@ -254,16 +255,14 @@ class LazyCleanDepth:
     and returns a read-only view; ``np.asarray(lazy)`` the whole image.
     """
 
-    def __init__(self, camera: DepthCamera, data: mujoco.MjData,
-                 hint: Window | None = None) -> None:
-        self._camera, self._data, self._hint = camera, data, hint
+    def __init__(self, camera: DepthCamera, data: mujoco.MjData) -> None:
+        self._camera, self._data = camera, data
         self._stamp = _state_stamp(data)
         self._time_s = float(data.time)
         h, w = camera.height, camera.width
         self.buffer = np.empty((h, w), dtype=np.float32)  # valid where _drawn
         self._drawn = np.zeros((h, w), dtype=bool)
         self._blocks: list[Window] = []  # rendered
-        self.reads: list[Window] = []  # asked for by the sensor frame (sensor_read)
         self.renders = 0
 
     shape = property(lambda self: self.buffer.shape)
@@ -274,12 +273,6 @@ class LazyCleanDepth:
     def drawn_fraction(self) -> float:
         """The share of the pixels rendered so far [0-1] (a diagnostic)."""
         return float(self._drawn.mean())
-
-    def sensor_read(self, r0: int, r1: int, c0: int, c1: int) -> None:
-        """Draw the block [r0:r1, c0:c1] for the sensor frame, and note it for the next
-        frame's hint."""
-        self.reads.append((r0, r1, c0, c1))
-        self.ensure(r0, r1, c0, c1)
 
     def ensure(self, r0: int, r1: int, c0: int, c1: int) -> None:
         """Draw whatever of the block [r0:r1, c0:c1] is not drawn yet."""
@@ -293,9 +286,6 @@ class LazyCleanDepth:
                 f"the depth frame of t={self._time_s:.3f} s was read after the simulation "
                 f"moved on (now t={float(self._data.time):.3f} s); read a frame before "
                 "stepping, or read it whole first (frame.depth_m) to keep it")
-        if not self._blocks and self._hint is not None:
-            h = self._hint
-            r0, r1, c0, c1 = min(r0, h[0]), max(r1, h[1]), min(c0, h[2]), max(c1, h[3])
         block = self._camera.render_clean(self._data, window=(r0, r1, c0, c1))
         self.renders += 1
         out, drawn = self.buffer[r0:r1, c0:c1], self._drawn[r0:r1, c0:c1]
@@ -372,6 +362,7 @@ class DepthCamera:
         self._seg_renderer: mujoco.Renderer | None = None
         # (the state's stamp, the clean depth) behind the last sensor frame
         self._last_clean: tuple[tuple, np.ndarray | LazyCleanDepth] | None = None
+        self._last_depth: NoisyDepth | None = None  # the last lazy frame's (for its reads)
 
     @property
     def width(self) -> int:
@@ -423,25 +414,26 @@ class DepthCamera:
         to keep is read whole first (``frame.depth_m``). ``lazy=False`` draws it all now.
         """
         if lazy:
-            clean = LazyCleanDepth(self, data, self._hint())
-            buffer, ensure = clean.buffer, clean.sensor_read
+            clean = LazyCleanDepth(self, data)
+            buffer, ensure, hint = clean.buffer, clean.ensure, self._hint()
         else:
             clean = buffer = self.render_clean(data)
             buffer.flags.writeable = False  # shared by the frame and the ground truth
-            ensure = None
+            ensure = hint = None
         self._last_clean = (_state_stamp(data), clean)
-        return DepthFrame(float(data.time), self.noise.frame(buffer, self.intrinsics, ensure),
-                          self.intrinsics, self.rays)
+        depth = self.noise.frame(buffer, self.intrinsics, ensure, hint)
+        self._last_depth = depth if lazy else None
+        return DepthFrame(float(data.time), depth, self.intrinsics, self.rays)
 
     def _hint(self) -> Window | None:
-        """Where the next frame will be read, from the last frame's sensor reads: the block
+        """Where the next frame will be read, from the last lazy frame's reads: the block
         that holds those of at most a quarter of the image (perception's regions, not a
         recording's whole image), grown by ``HINT_MARGIN_PX_PER_640`` (scaled to the width)
         for their motion between frames; None without such reads."""
-        if self._last_clean is None or not isinstance(self._last_clean[1], LazyCleanDepth):
+        if self._last_depth is None:
             return None
         W, H = self.width, self.height
-        small = [w for w in self._last_clean[1].reads
+        small = [w for w in self._last_depth.reads
                  if (w[1] - w[0]) * (w[3] - w[2]) <= W * H // 4]
         if not small:
             return None

@@ -288,14 +288,20 @@ class NoisyDepth:
     ``ensure(row0, row1, col0, col1)``, if given, is called before the clean pixels of that
     block (half-open [px]) are read, the block of the pixels to noise grown by the one-pixel
     neighbourhood the incidence reads: a clean image that is itself made where it is read
-    (``sim.camera.LazyCleanDepth``) fills them then.
+    (``sim.camera.LazyCleanDepth``) fills them then. ``hint`` (row0, row1, col0, col1), if
+    given, is where the readers are expected: the first region read without a step is computed
+    together with it, in one block (where two regions overlap, as the lab's tracker's and cone
+    watch's do, their common pixels are computed once). :attr:`reads` lists the blocks asked
+    for, for the next frame's hint.
     """
 
-    __slots__ = ("_clean", "_draws", "_params", "_k", "_out", "_done", "_whole", "_ensure")
+    __slots__ = ("_clean", "_draws", "_params", "_k", "_out", "_done", "_whole", "_ensure",
+                 "_hint", "reads")
 
     def __init__(self, clean_m: np.ndarray, draws: np.ndarray | None, params: XtionNoise,
                  intrinsics: Intrinsics,
-                 ensure: Callable[[int, int, int, int], None] | None = None) -> None:
+                 ensure: Callable[[int, int, int, int], None] | None = None,
+                 hint: tuple[int, int, int, int] | None = None) -> None:
         self._clean = clean_m
         self._draws = draws  # (H, W) uint16 indices into the normal quantiles; None: no noise
         self._params = params
@@ -304,6 +310,8 @@ class NoisyDepth:
         self._done: list[tuple[range, range]] = []  # the (rows, columns) computed
         self._whole = False
         self._ensure = ensure
+        self._hint = hint
+        self.reads: list[tuple[int, int, int, int]] = []  # (row0, row1, col0, col1) asked for
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -333,10 +341,17 @@ class NoisyDepth:
         if (rows.step or 1) < 1 or (cols.step or 1) < 1:
             raise ValueError(f"NoisyDepth regions need positive steps, got {rows}, {cols}")
         rr, cc = range(*rows.indices(h)), range(*cols.indices(w))
+        if len(rr) and len(cc):
+            self.reads.append((rr[0], rr[-1] + 1, cc[0], cc[-1] + 1))
         if not self._whole and len(rr) and len(cc) and not any(
                 _covers(r, rr) and _covers(c, cc) for r, c in self._done):
-            self._fill(_as_slice(rr), _as_slice(cc))
-            self._done.append((rr, cc))
+            fr, fc = rr, cc
+            if self._hint is not None and not self._done and rr.step == 1 and cc.step == 1:
+                r0, r1, c0, c1 = self._hint
+                fr = range(min(rr.start, r0), max(rr.stop, r1))
+                fc = range(min(cc.start, c0), max(cc.stop, c1))
+            self._fill(_as_slice(fr), _as_slice(fc))
+            self._done.append((fr, fc))
         view = self._out[_as_slice(rr), _as_slice(cc)].view()
         view.flags.writeable = False
         return view
@@ -357,6 +372,8 @@ class NoisyDepth:
         out[invalid] = 0.0
 
     def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        h, w = self._clean.shape
+        self.reads.append((0, h, 0, w))
         if not self._whole:
             self._fill(slice(None), slice(None))
             self._whole = True
@@ -418,14 +435,15 @@ class NoiseModel:
         return np.take(_normal_quantiles(), self._draws(shape))
 
     def frame(self, depth_m: np.ndarray, intrinsics: Intrinsics,
-              ensure: Callable[[int, int, int, int], None] | None = None) -> NoisyDepth:
+              ensure: Callable[[int, int, int, int], None] | None = None,
+              hint: tuple[int, int, int, int] | None = None) -> NoisyDepth:
         """The noisy image of a clean planar depth image [m], computed where it is read (see
-        :class:`NoisyDepth`, also for ``ensure``); this frame's draws are taken from the
-        generator now. The clean image is kept, not copied: a pixel must not change once
-        ``ensure`` has covered it (or at all, without ``ensure``)."""
+        :class:`NoisyDepth`, also for ``ensure`` and ``hint``); this frame's draws are taken
+        from the generator now. The clean image is kept, not copied: a pixel must not change
+        once ``ensure`` has covered it (or at all, without ``ensure``)."""
         z = depth_m.astype(np.float32, copy=False)
         draws = self._draws(z.shape) if self.params.enabled else None
-        return NoisyDepth(z, draws, self.params, intrinsics, ensure)
+        return NoisyDepth(z, draws, self.params, intrinsics, ensure, hint)
 
     def apply(self, depth_m: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
         """Return a new noisy depth image: range gating always, noise and grazing if enabled."""

@@ -242,6 +242,28 @@ def test_noisy_depth_regions_hold_the_whole_images_floats():
     np.testing.assert_array_equal(off[10:20, 5:40], clean[10:20, 5:40])
 
 
+
+def test_the_first_region_read_is_computed_with_the_hint_in_one_block():
+    k = Intrinsics.from_fovy(45, 64, 48)
+    clean = _bumpy_depth()
+    whole = NoiseModel(XtionNoise(), seed=5).apply(clean, k)
+    blocks = []
+    img = NoiseModel(XtionNoise(), seed=5).frame(
+        clean, k, ensure=lambda *b: blocks.append(b), hint=(10, 30, 20, 50))
+    np.testing.assert_array_equal(img[12:20, 8:30], whole[12:20, 8:30])
+    assert blocks == [(9, 31, 7, 51)]  # the union, and the neighbours the incidence reads
+    assert img.computed_fraction == 20 * 42 / 3072
+    np.testing.assert_array_equal(img[25:30, 40:50], whole[25:30, 40:50])  # in the union
+    assert len(blocks) == 1
+    np.testing.assert_array_equal(img[0:48:2, 0:64:2], whole[::2, ::2])  # outside: computed
+    assert blocks[1] == (0, 48, 0, 64)
+    assert img.reads == [(12, 20, 8, 30), (25, 30, 40, 50), (0, 47, 0, 63)]
+    strided = NoiseModel(XtionNoise(), seed=5).frame(clean, k, hint=(10, 30, 20, 50))
+    strided[0:10:2, 0:10]  # a strided first read is computed alone, the hint not with it
+    assert strided.computed_fraction == 5 * 10 / 3072
+    np.asarray(strided)
+    assert strided.reads[-1] == (0, 48, 0, 64)
+
 def test_later_frames_do_not_depend_on_what_was_read():
     k = Intrinsics.from_fovy(45, 64, 48)
     clean = _bumpy_depth()
