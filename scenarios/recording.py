@@ -8,7 +8,7 @@ docs/recording.md):
     world/bodies/<body>/<geom>  static Transform3D (geom pose in its body) + static shape
     world/camera                Transform3D T_W_C on `sim_time`
     world/camera/image          Pinhole (camera_xyz = RUB, MuJoCo's camera convention)
-    world/camera/image/depth    DepthImage, float32 metres, meter = 1.0, 0 = invalid
+    world/camera/image/depth    DepthImage, uint16 millimetres (meter = 1000), 0 = invalid
     world/camera/points         Points3D in camera frame C
     plots/<name>                Scalars on `sim_time`
     world/bone/registered, world/cone, world/line_of_sight, world/obstacle/point,
