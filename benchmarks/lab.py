@@ -13,8 +13,8 @@ the cost of each stage per depth frame. The render and the noise model run on th
 stage reads, when it reads them (``sim.camera.LazyCleanDepth``, ``sim.depth.NoisyDepth``), so
 their cost is inside the stage that reads first: tracking its region (drawn together with the
 cone watch's, predicted from the last frame), recording the pixels it logs (every other row and
-column at 640x480, the whole image drawn, read before perception) at its rate; "render" holds
-the frame's random draws. Each set-up
+column at 640x480: the rest of the image drawn) at its rate; "render" holds the frame's random
+draws. Each set-up
 runs ``--repeat`` times (3), round-robin over the set-ups; it prints the best run's factor and
 stages and every run's factor: repeated runs of the same code on this shared machine moved by
 10-25 %.
@@ -61,7 +61,7 @@ from realtime import run as render_physics_run  # noqa: E402
 
 import sim  # noqa: E402,F401  (selects the GL backend first)
 from scenarios import lab  # noqa: E402
-from scenarios.recording import CameraStream, Recorder  # noqa: E402
+from scenarios.recording import Recorder  # noqa: E402
 
 # The "render plus physics alone bound it near 3x and 9x", and the targets without and
 # with recording: the share of the bound each target asks for is the ratio of the two.
@@ -170,11 +170,8 @@ def _one_run(args, planner: str, X, record_dir: Path | None, totals: dict) -> di
     if record_dir is not None:
         rec = Recorder("bench_lab", save_path=record_dir / f"{planner}.rrd")
         run.log_static(rec)
-    # the recording's prefetch reads a frame it will log whole, before perception: the
-    # render of the rest of the image is the recording's
-    recording = [] if rec is None else [
-        *((lab, name, "recording") for name in ("_record_plots", "_record_world")),
-        (CameraStream, "prefetch", "recording")]
+    recording = [] if rec is None else [(lab, name, "recording")
+                                         for name in ("_record_plots", "_record_world")]
     wall = 0.0
     try:
         with _timing(totals, recording):

@@ -452,8 +452,6 @@ class PlannerRun:
         while self.sim.time_s < self.duration - 1e-9:
             self.sim.step()
             frame = self.sim.poll_depth()
-            if frame is not None and stream is not None and stream.due(frame.time_s):
-                stream.prefetch(frame)  # drawn whole at once, not after perception's block
             seen = self.inject_faults(frame) if frame is not None else None
             if seen is not None:
                 self.perceive(seen)

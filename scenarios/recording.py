@@ -1030,30 +1030,14 @@ class CameraStream:
         self.rec, self.period_s, self.max_points = rec, 1.0 / rate_hz, max_points
         self._next_s = -math.inf
 
-    def due(self, sim_time_s: float) -> bool:
-        """Will :meth:`maybe_log` log a frame of ``sim_time_s`` [s]?"""
-        return sim_time_s + 1e-9 >= self._next_s
-
-    def prefetch(self, frame) -> None:
-        """Read the pixels :meth:`maybe_log` logs now. For a frame whose render is drawn
-        where it is read (``sim.camera.LazyCleanDepth``), a frame to be logged read first by
-        perception costs a render of its block and then one of the rest; read whole first,
-        one render does."""
-        s = self._step(frame)
-        frame.depth[::s, ::s]
-
-    @staticmethod
-    def _step(frame) -> int:
-        return 2 if frame.intrinsics.width > 320 else 1
-
     def maybe_log(self, sim_time_s: float, T_world_cam: np.ndarray, frame) -> bool:
         """Log ``frame`` (a sim DepthFrame: depth, intrinsics, points_cam) if it is due."""
-        if not self.due(sim_time_s):
+        if sim_time_s + 1e-9 < self._next_s:
             return False
         self._next_s = max(self._next_s + self.period_s, sim_time_s) \
             if math.isfinite(self._next_s) else sim_time_s + self.period_s
         k = frame.intrinsics
-        s = self._step(frame)
+        s = 2 if k.width > 320 else 1
         depth = frame.depth[::s, ::s]
         self.rec.log_camera(sim_time_s, T_world_cam, depth.shape[1], depth.shape[0], k.fovy_deg,
                             depth, frame.points_cam(step=s, max_points=self.max_points),

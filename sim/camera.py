@@ -222,8 +222,8 @@ HINT_MARGIN_PX_PER_640 = 8
 """How far [px at 640 wide] the next frame's reads are expected to lie outside the last
 frame's (:meth:`DepthCamera._hint`). In the lab's crossing at 0.2 m/s the tracker's and cone
 watch's regions moved by at most 2 px a frame at 640x480 and 1 px at 320x240 (measured:
-2026-12-22); 8 px also covers a faster camera, and a read outside costs a second, smaller
-render, not a wrong pixel."""
+2026-12-22); 8 px also covers a faster camera, and a read outside costs a second render (of
+that read's block), not a wrong pixel."""
 
 
 class StaleFrameError(RuntimeError):
@@ -231,7 +231,11 @@ class StaleFrameError(RuntimeError):
 
 
 def _state_stamp(data: mujoco.MjData) -> tuple:
-    """What a depth render of ``data`` reads: the time and the geoms' and cameras' poses."""
+    """The state a depth frame of ``data`` shows: its time (a frame is of one instant, so it
+    goes stale when the time moves on, even if nothing moved) and the geoms' and cameras' poses
+    (which a forward pass changes at the same time). The model is not stamped: nothing here
+    changes geom groups, sizes or the camera's fovy while a frame is being read (the bone-only
+    render hides geoms within its own render and restores them)."""
     return (float(data.time), data.geom_xpos.tobytes(), data.geom_xmat.tobytes(),
             data.cam_xpos.tobytes(), data.cam_xmat.tobytes())
 
@@ -240,15 +244,18 @@ class LazyCleanDepth:
     """The clean planar depth [m] of one simulation state, (H, W) float32, 0 = invalid (ground
     truth), drawn where it is read.
 
-    A block is rendered when a reader first asks for pixels that no earlier render of this
-    state covered, through the sub-frustum of that block (:meth:`DepthCamera.render_clean`
+    A block is rendered, whole, when a reader first asks for pixels that no earlier render of
+    this state covered, through the sub-frustum of that block (:meth:`DepthCamera.render_clean`
     with ``window``); a pixel keeps the value it was first drawn with. The sensor frame's first
     read covers where its readers are expected (:meth:`DepthCamera._hint`), so one render
     usually serves the frame. A pixel's depth depends on the block it was drawn in by float
     rounding only (within 10 um, the same pixels covered: tests/test_scene.py).
 
-    In the lab the tracker and the cone watch read ~6 % of the image: the render took 2.4
-    against 9.3 ms at 640x480 and 1.8 against 5.1 ms at 320x240 (measured 2026-12-22).
+    In the lab the tracker and the cone watch read ~6 % of the image (their block, grown for its
+    motion, is ~8 %): its render took 2.4 against 9.3 ms for the whole image at 640x480 and 1.8
+    against 5.1 ms at 320x240 (measured 2026-12-22). What a frame's readers see depends only on
+    what they read, in which order, and on the last frame's reads: a reader that comes after
+    them (the recording, the ground truth) adds pixels but changes none they read.
 
     The state must not change before the last read: a read that needs a render after it did
     raises :class:`StaleFrameError`. ``lazy[r0:r1, c0:c1]`` (positive steps) draws that block
@@ -405,17 +412,21 @@ class DepthCamera:
         r1 = min(H, math.floor(float(v.max())) + 1 + margin_px)
         return (r0, r1, c0, c1) if r0 < r1 and c0 < c1 else None
 
-    def render(self, data: mujoco.MjData, lazy: bool = True) -> DepthFrame:
+    def render(self, data: mujoco.MjData, lazy: bool = True, predict: bool = True
+               ) -> DepthFrame:
         """A sensor frame of the state ``data`` is in: the clean depth, with the noise and
         validity model applied to the pixels that are read (see :class:`~sim.depth.NoisyDepth`).
 
         ``lazy`` (the default): the clean depth is drawn where the frame is read, too
         (:class:`LazyCleanDepth`), so every read must come before the state changes; a frame
         to keep is read whole first (``frame.depth_m``). ``lazy=False`` draws it all now.
+        ``predict`` (with ``lazy``): the first read is drawn together with where the last lazy
+        frame was read (:meth:`_hint`); False draws only what is read.
         """
         if lazy:
             clean = LazyCleanDepth(self, data)
-            buffer, ensure, hint = clean.buffer, clean.ensure, self._hint()
+            buffer, ensure = clean.buffer, clean.ensure
+            hint = self._hint() if predict else None
         else:
             clean = buffer = self.render_clean(data)
             buffer.flags.writeable = False  # shared by the frame and the ground truth

@@ -288,11 +288,12 @@ class NoisyDepth:
     ``ensure(row0, row1, col0, col1)``, if given, is called before the clean pixels of that
     block (half-open [px]) are read, the block of the pixels to noise grown by the one-pixel
     neighbourhood the incidence reads: a clean image that is itself made where it is read
-    (``sim.camera.LazyCleanDepth``) fills them then. ``hint`` (row0, row1, col0, col1), if
-    given, is where the readers are expected: the first region read without a step is computed
-    together with it, in one block (where two regions overlap, as the lab's tracker's and cone
-    watch's do, their common pixels are computed once). :attr:`reads` lists the blocks asked
-    for, for the next frame's hint.
+    (``sim.camera.LazyCleanDepth``) fills them then. ``hint`` (row0, row1, col0, col1, within
+    the image), if given, is where the readers are expected: if the frame's first read has no
+    step, it is computed together with the hint, in one block (where two regions overlap, as
+    the lab's tracker's and cone watch's do, their common pixels are computed once); after a
+    strided first read the hint is not used. :attr:`reads` lists the blocks asked for, for the
+    next frame's hint.
     """
 
     __slots__ = ("_clean", "_draws", "_params", "_k", "_out", "_done", "_whole", "_ensure",
@@ -310,6 +311,13 @@ class NoisyDepth:
         self._done: list[tuple[range, range]] = []  # the (rows, columns) computed
         self._whole = False
         self._ensure = ensure
+        h, w = clean_m.shape
+        if hint is not None:
+            r0, r1, c0, c1 = (int(v) for v in hint)
+            if not (0 <= r0 < r1 <= h and 0 <= c0 < c1 <= w):
+                raise ValueError(f"hint {tuple(hint)!r} must satisfy 0 <= row0 < row1 <= {h} and "
+                                 f"0 <= col0 < col1 <= {w}")
+            hint = (r0, r1, c0, c1)
         self._hint = hint
         self.reads: list[tuple[int, int, int, int]] = []  # (row0, row1, col0, col1) asked for
 

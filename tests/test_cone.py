@@ -265,12 +265,12 @@ def lab():
     s.close()
 
 
-def _render_with_obstacle(s, truth, world_pos):
+def _render_with_obstacle(s, truth, world_pos, predict=True):
     mocap = int(s.model.body_mocapid[s.model.body("obstacle").id])
     s.data.mocap_pos[mocap] = world_pos
     mujoco.mj_kinematics(s.model, s.data)
     mujoco.mj_camlight(s.model, s.data)
-    return s.camera.render(s.data)
+    return s.camera.render(s.data, predict=predict)
 
 
 def _watch_inputs(truth):
@@ -320,7 +320,8 @@ def test_the_watch_reads_only_its_block_of_a_noisy_frame(lab):
     lazy, whole = obs
     assert lazy.detected and lazy.n_points == whole.n_points > 50
     np.testing.assert_array_equal(lazy.nearest_point_m, whole.nearest_point_m)
-    again = _render_with_obstacle(s, truth, truth.target_world_m + 0.25 * _direction(truth, 5.0))
+    again = _render_with_obstacle(s, truth, truth.target_world_m + 0.25 * _direction(truth, 5.0),
+                                  predict=False)  # what the watch reads alone
     ConeWatch().update(again.time_s, again.depth, again.rays, again.intrinsics, target_cam,
                        T_world_cam=T_wc)
     assert 0.01 < again.depth.computed_fraction < 0.15  # its block: 6 % in the lab

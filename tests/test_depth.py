@@ -248,8 +248,13 @@ def test_the_first_region_read_is_computed_with_the_hint_in_one_block():
     clean = _bumpy_depth()
     whole = NoiseModel(XtionNoise(), seed=5).apply(clean, k)
     blocks = []
-    img = NoiseModel(XtionNoise(), seed=5).frame(
-        clean, k, ensure=lambda *b: blocks.append(b), hint=(10, 30, 20, 50))
+    lazy = np.full_like(clean, np.nan)  # a clean image made where it is read: NaN elsewhere
+
+    def ensure(r0, r1, c0, c1):
+        blocks.append((r0, r1, c0, c1))
+        lazy[r0:r1, c0:c1] = clean[r0:r1, c0:c1]
+
+    img = NoiseModel(XtionNoise(), seed=5).frame(lazy, k, ensure=ensure, hint=(10, 30, 20, 50))
     np.testing.assert_array_equal(img[12:20, 8:30], whole[12:20, 8:30])
     assert blocks == [(9, 31, 7, 51)]  # the union, and the neighbours the incidence reads
     assert img.computed_fraction == 20 * 42 / 3072
@@ -263,6 +268,11 @@ def test_the_first_region_read_is_computed_with_the_hint_in_one_block():
     assert strided.computed_fraction == 5 * 10 / 3072
     np.asarray(strided)
     assert strided.reads[-1] == (0, 48, 0, 64)
+    for bad in ((-1, 30, 20, 50), (10, 49, 20, 50), (10, 10, 20, 50), (10, 30, 50, 20)):
+        with pytest.raises(ValueError, match=rf"^hint \({bad[0]}, {bad[1]}, {bad[2]}, {bad[3]}\) "
+                                             r"must satisfy 0 <= row0 < row1 <= 48 and "
+                                             r"0 <= col0 < col1 <= 64$"):
+            NoiseModel(XtionNoise(), seed=5).frame(clean, k, hint=bad)
 
 def test_later_frames_do_not_depend_on_what_was_read():
     k = Intrinsics.from_fovy(45, 64, 48)

@@ -148,3 +148,40 @@ def test_a_run_that_fails_keeps_the_metrics_of_the_ticks_it_measured(tmp_path):
     assert np.all(np.isfinite(s.los_m)) and np.all(np.array(s.angle_deg) > 0.0)
     assert run.limit_violations == 0
     run.sim.close()
+
+
+@pytest.mark.slow
+def test_recording_a_run_does_not_change_it(tmp_path):
+    """The depth is drawn where it is read (sim.camera.LazyCleanDepth), to float rounding of
+    the block drawn: the recording reads the whole image after perception has read its block,
+    so perception sees the same floats, and the run is the same, with or without it."""
+    import argparse
+
+    import numpy as np
+
+    from scenarios import lab
+    from scenarios.recording import Recorder
+
+    parser = argparse.ArgumentParser()
+    lab.add_arguments(parser)
+    args = parser.parse_args(["--resolution", "320x240", "--duration", "1.5",
+                              "--handeye", str(tmp_path / "he.json")])
+    out = []
+    for record in (False, True):
+        run = lab.PlannerRun(args, "paper", None)
+        run.X = run.truth.T_flange_cam  # the true hand-eye: no calibration needed here
+        rec = Recorder("test", save_path=tmp_path / "run.rrd") if record else None
+        if rec is not None:
+            run.log_static(rec)
+        wall = run.run(rec, "paper/", world=record)
+        if rec is not None:
+            rec.close()
+        summary = {k: v for k, v in run.summary(wall).items()
+                   if k not in ("real_time_factor", "tracking_ms_median") and "wall" not in k}
+        out.append((summary, run.series, run.tracking_ms))
+        run.sim.close()
+    (plain, s_plain, _), (recorded, s_rec, _) = out
+    assert plain == recorded
+    for name in ("t_s", "reg_err_mm", "los_m", "tip_m", "angle_deg", "visible"):
+        assert np.array_equal(getattr(s_plain, name), getattr(s_rec, name), equal_nan=True), name
+    assert plain["frames_without_pose"] == 0 and len(s_plain.reg_err_mm) == 150

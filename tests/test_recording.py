@@ -640,19 +640,3 @@ def test_camera_stream_reads_and_logs_every_other_pixel_above_320_wide():
     assert frame.depth.computed_fraction == 0.25  # only the pixels logged were noised
     assert not stream.maybe_log(0.55, np.eye(4), frame)  # 10 Hz: the next is due at 0.6 s
 
-
-def test_a_frame_the_stream_will_log_is_read_whole_before_perception():
-    from sim.camera import DepthFrame
-    from sim.depth import Intrinsics, NoiseModel, XtionNoise
-
-    k = Intrinsics.from_fovy(45.0, 640, 480)
-    clean = np.full((480, 640), 1.2, dtype=np.float32)
-    blocks = []
-    frame = DepthFrame(0.5, NoiseModel(XtionNoise(), seed=2).frame(
-        clean, k, ensure=lambda *block: blocks.append(block)), k, k.pixel_rays())
-    stream = R.CameraStream(object(), rate_hz=10.0)
-    assert stream.due(0.5)
-    stream.prefetch(frame)
-    assert blocks == [(0, 480, 0, 640)]  # every other pixel and their neighbours: all of it
-    assert frame.depth.computed_fraction == 0.25
-    assert stream.due(0.5)  # reading is not logging

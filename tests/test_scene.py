@@ -485,39 +485,40 @@ def test_a_lazy_frame_draws_the_blocks_read_and_equals_a_whole_render(lab):
 
     sim, _ = _lazy_lab_frame(lab)
     cam = sim.camera
-    eager = cam.render(sim.data, lazy=False)
-    frame = cam.render(sim.data)  # the same state: the same draws come next with a reseed
+    seed = cam.noise.seed
+    cam.noise.reseed(seed)
+    eager = cam.render(sim.data, lazy=False).depth_m.copy()  # the whole image at once
+    cam.noise.reseed(seed)  # the same draws again
+    frame = cam.render(sim.data)
     clean = cam.clean_depth_now(sim.data)
     assert isinstance(clean, LazyCleanDepth) and clean.renders == 0
     blocks = [(80, 150, 130, 190), (90, 140, 120, 200), (100, 120, 140, 160)]
+    seen = {}
     for r0, r1, c0, c1 in blocks:
-        frame.depth[r0:r1, c0:c1]
-    # one render for the first block, one for the part of the second outside it; the third
-    # lies inside the first
+        seen[(r0, r1, c0, c1)] = frame.depth[r0:r1, c0:c1].copy()
+    # the first block renders (with its one-pixel ring); the second, not inside it, renders
+    # whole again (what was drawn is kept); the third lies inside the first
     assert clean.renders == 2
-    want = np.zeros((240, 320), dtype=bool)  # each block and its one-pixel neighbourhood
+    want = np.zeros((240, 320), dtype=bool)
     for r0, r1, c0, c1 in blocks:
         want[r0 - 1:r1 + 1, c0 - 1:c1 + 1] = True
     assert clean.drawn_fraction == want.mean()
-    seen = {b: frame.depth[b[0]:b[1], b[2]:b[3]].copy() for b in blocks}
-    whole_clean = cam.render_clean(sim.data)
-    got = np.asarray(clean)  # the rest drawn now; what was drawn keeps its value
-    for r0, r1, c0, c1 in blocks:
-        block = got[r0 - 1:r1 + 1, c0 - 1:c1 + 1]
-        want = whole_clean[r0 - 1:r1 + 1, c0 - 1:c1 + 1]
-        assert np.array_equal(block > 0, want > 0)
-        np.testing.assert_allclose(block, want, rtol=0, atol=1e-5)
-    assert np.array_equal(got > 0, whole_clean > 0)
-    np.testing.assert_allclose(got, whole_clean, rtol=0, atol=1e-5)
-    # the noisy pixels: the eager frame's (a frame's draws do not depend on what is read)
-    cam.noise.reseed(cam.noise.seed)
-    again = cam.render(sim.data)
-    cam.noise.reseed(cam.noise.seed)
-    eager = cam.render(sim.data, lazy=False).depth_m
+    drawn = clean.buffer[want].copy()
+    # the noisy pixels read: the eager frame's, to the rounding of the block they were drawn in
     for (r0, r1, c0, c1), block in seen.items():
-        assert np.array_equal(again.depth[r0:r1, c0:c1] > 0, eager[r0:r1, c0:c1] > 0)
-        np.testing.assert_allclose(again.depth[r0:r1, c0:c1], eager[r0:r1, c0:c1],
-                                   rtol=0, atol=1e-4)
+        assert np.array_equal(block > 0, eager[r0:r1, c0:c1] > 0)
+        np.testing.assert_allclose(block, eager[r0:r1, c0:c1], rtol=0, atol=1e-4)
+    # the ground truth's slices draw through the same image, and so does the whole of it
+    whole_clean = cam.render_clean(sim.data)
+    part = clean[20:40, 10:30]
+    assert clean.renders == 3 and not part.flags.writeable
+    np.testing.assert_allclose(part, whole_clean[20:40, 10:30], rtol=0, atol=1e-5)
+    assert clean[25:35, 12:20].base is not None and clean.renders == 3  # inside: no render
+    got = np.asarray(clean)
+    assert clean.renders == 4 and clean.drawn_fraction == 1.0
+    assert np.array_equal(got[want], drawn)  # what was drawn kept its value, bit for bit
+    assert np.array_equal(got > 0, whole_clean > 0)  # the same pixels covered
+    np.testing.assert_allclose(got, whole_clean, rtol=0, atol=1e-5)
     sim.close()
 
 

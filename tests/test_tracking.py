@@ -122,7 +122,7 @@ def test_tracking_reads_only_the_bones_region_of_a_noisy_frame(lab):
     assert f.depth.computed_fraction == 1.0  # the global registration reads the whole image
     for i in range(1, 4):
         lab.placer.place(0.003 * i, 0.0, 1.0 * i, 0, 0)
-        f = lab.sim.camera.render(lab.sim.data)
+        f = lab.sim.camera.render(lab.sim.data, predict=False)  # what the tracker reads alone
         # one step from the same state (two trackers would differ by Open3D's 1e-16 in the
         # global registration) on the frame as it comes and on the whole image
         pred = trk.predicted_world()
@@ -247,7 +247,7 @@ def test_the_free_space_test_reads_a_noisy_frame_an_array_or_nested_lists_alike(
     from perception.registration import RegistrationConfig, depth_agreement
 
     lab.placer.place(0, 0, 0, 0, 0)
-    f = lab.sim.camera.render(lab.sim.data)
+    f = lab.sim.camera.render(lab.sim.data, predict=False)  # what the test reads alone
     T_cam_bone = inv_T(lab.truth.T_world_cam) @ lab.truth.T_world_bone
     cfg = RegistrationConfig()
     lazy = depth_agreement(T_cam_bone, lab.model, f.depth, f.intrinsics, cfg)
