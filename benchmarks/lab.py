@@ -28,9 +28,10 @@ that round's bound (the bound moved from 4.7x to 7.1x between rounds of one run 
 this machine's speed moved by a third between days, and the share tells the code's cost from
 the machine's. Since 2026-12-22 the lab draws only the image blocks that are read (~8 % of the
 image without recording), so the whole-image render in that bound is no longer a bound on the
-lab: the share is kept as the yardstick of the machine's speed that it was, and can exceed 1. With ``--detail`` it also times the parts of the stages where the loop calls
-them (GL render, noise, the tracker's crop, ICP and verification, global registration,
-physics, the truth metrics) and prints them for each planner's best run without recording.
+lab: the share is kept as the yardstick of the machine's speed that it was, and can exceed 1.
+With ``--detail`` it also times the parts of the stages where the loop calls them (GL render,
+noise, the tracker's crop, ICP and verification, global registration, physics, the truth
+metrics) and prints them for each planner's best run without recording.
 Then it runs `regassist lab --duration S` with the default options (640x480, static and
 paper) and prints the size of the recording.
 

@@ -192,7 +192,7 @@ _EYE3 = np.eye(3)
 def _allclose_finite(a: np.ndarray, b: np.ndarray, atol: float, rtol: float = 1e-5) -> bool:
     """``np.allclose(a, b, rtol, atol)`` for finite arrays, without its generality: a
     transform is checked every frame, and the rotation test took 21 against 83 us (a slow
-    spell, R^T R included; the same answers on 40,000 random cases)."""
+    spell, R^T R included; the same answers on 4,000 random cases: tests/test_recording.py)."""
     return bool((np.abs(a - b) <= atol + rtol * np.abs(b)).all())
 
 

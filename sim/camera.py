@@ -9,7 +9,15 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from sim.depth import Intrinsics, NoiseModel, NoisyDepth, XtionNoise, backproject
+from sim.depth import (
+    Intrinsics,
+    NoiseModel,
+    NoisyDepth,
+    XtionNoise,
+    backproject,
+    is_block_key,
+    read_only_array,
+)
 from sim.gl import INSTALL_HINT, RenderBackendError, require_rendering
 
 RESOLUTIONS = {"640x480": (640, 480), "320x240": (320, 240)}
@@ -264,17 +272,12 @@ class LazyCleanDepth:
 
     def __init__(self, camera: DepthCamera, data: mujoco.MjData) -> None:
         self._camera, self._data = camera, data
-        self._stamp = _state_stamp(data)
-        self._time_s = float(data.time)
+        self.stamp = _state_stamp(data)  # the state it shows (its time first)
         h, w = camera.height, camera.width
         self.buffer = np.empty((h, w), dtype=np.float32)  # valid where _drawn
         self._drawn = np.zeros((h, w), dtype=bool)
         self._blocks: list[Window] = []  # rendered
         self.renders = 0
-
-    shape = property(lambda self: self.buffer.shape)
-    ndim = 2
-    dtype = np.dtype(np.float32)
 
     @property
     def drawn_fraction(self) -> float:
@@ -288,9 +291,9 @@ class LazyCleanDepth:
                 return
         if self._drawn[r0:r1, c0:c1].all():
             return
-        if _state_stamp(self._data) != self._stamp:
+        if _state_stamp(self._data) != self.stamp:
             raise StaleFrameError(
-                f"the depth frame of t={self._time_s:.3f} s was read after the simulation "
+                f"the depth frame of t={self.stamp[0]:.3f} s was read after the simulation "
                 f"moved on (now t={float(self._data.time):.3f} s); read a frame before "
                 "stepping, or read it whole first (frame.depth_m) to keep it")
         block = self._camera.render_clean(self._data, window=(r0, r1, c0, c1))
@@ -305,8 +308,7 @@ class LazyCleanDepth:
 
     def __getitem__(self, key):
         h, w = self.buffer.shape
-        if (isinstance(key, tuple) and len(key) == 2 and all(
-                isinstance(s, slice) and (s.step is None or s.step > 0) for s in key)):
+        if is_block_key(key):
             rr, cc = range(*key[0].indices(h)), range(*key[1].indices(w))
             if len(rr) and len(cc):
                 self.ensure(rr[0], rr[-1] + 1, cc[0], cc[-1] + 1)
@@ -321,15 +323,11 @@ class LazyCleanDepth:
     def __array__(self, dtype=None, copy=None) -> np.ndarray:
         h, w = self.buffer.shape
         self.ensure(0, h, 0, w)
-        out = self.buffer.view()
-        out.flags.writeable = False
-        if dtype is not None and np.dtype(dtype) != out.dtype:
-            return out.astype(dtype)
-        return out.copy() if copy else out
+        return read_only_array(self.buffer, dtype, copy)
 
     def __repr__(self) -> str:
         h, w = self.buffer.shape
-        return f"LazyCleanDepth({w}x{h}, t={self._time_s:.3f} s, {self.renders} renders)"
+        return f"LazyCleanDepth({w}x{h}, t={self.stamp[0]:.3f} s, {self.renders} renders)"
 
 
 class DepthCamera:
@@ -425,13 +423,13 @@ class DepthCamera:
         """
         if lazy:
             clean = LazyCleanDepth(self, data)
-            buffer, ensure = clean.buffer, clean.ensure
+            stamp, buffer, ensure = clean.stamp, clean.buffer, clean.ensure
             hint = self._hint() if predict else None
         else:
             clean = buffer = self.render_clean(data)
             buffer.flags.writeable = False  # shared by the frame and the ground truth
-            ensure = hint = None
-        self._last_clean = (_state_stamp(data), clean)
+            stamp, ensure, hint = _state_stamp(data), None, None
+        self._last_clean = (stamp, clean)
         depth = self.noise.frame(buffer, self.intrinsics, ensure, hint)
         self._last_depth = depth if lazy else None
         return DepthFrame(float(data.time), depth, self.intrinsics, self.rays)

@@ -385,21 +385,32 @@ class NoisyDepth:
         if not self._whole:
             self._fill(slice(None), slice(None))
             self._whole = True
-        out = self._out.view()
-        out.flags.writeable = False
-        if dtype is not None and np.dtype(dtype) != out.dtype:
-            return out.astype(dtype)
-        return out.copy() if copy else out
+        return read_only_array(self._out, dtype, copy)
 
     def __getitem__(self, key):
-        if (isinstance(key, tuple) and len(key) == 2 and all(
-                isinstance(s, slice) and (s.step is None or s.step > 0) for s in key)):
+        if is_block_key(key):
             return self.region(*key)
         return np.asarray(self)[key]
 
     def __repr__(self) -> str:
         h, w = self._clean.shape
         return f"NoisyDepth({w}x{h}, noise {'on' if self._draws is not None else 'off'})"
+
+
+def is_block_key(key) -> bool:
+    """Is ``key`` two slices with positive (or no) steps, ``image[r0:r1:k, c0:c1:l]``?"""
+    return (isinstance(key, tuple) and len(key) == 2 and all(
+        isinstance(s, slice) and (s.step is None or s.step > 0) for s in key))
+
+
+def read_only_array(image: np.ndarray, dtype=None, copy=None) -> np.ndarray:
+    """``image`` as ``__array__(dtype, copy)`` returns it for an image object that owns it: a
+    read-only view, or a converted or copied array."""
+    out = image.view()
+    out.flags.writeable = False
+    if dtype is not None and np.dtype(dtype) != out.dtype:
+        return out.astype(dtype)
+    return out.copy() if copy else out
 
 
 def _as_slice(r: range) -> slice:

@@ -178,9 +178,9 @@ def test_recording_a_run_does_not_change_it(tmp_path):
             rec.close()
         summary = {k: v for k, v in run.summary(wall).items()
                    if k not in ("real_time_factor", "tracking_ms_median") and "wall" not in k}
-        out.append((summary, run.series, run.tracking_ms))
+        out.append((summary, run.series))
         run.sim.close()
-    (plain, s_plain, _), (recorded, s_rec, _) = out
+    (plain, s_plain), (recorded, s_rec) = out
     assert plain == recorded
     for name in ("t_s", "reg_err_mm", "los_m", "tip_m", "angle_deg", "visible"):
         assert np.array_equal(getattr(s_plain, name), getattr(s_rec, name), equal_nan=True), name
