@@ -151,16 +151,22 @@ def test_a_run_that_fails_keeps_the_metrics_of_the_ticks_it_measured(tmp_path):
 
 
 @pytest.mark.slow
-def test_recording_a_run_does_not_change_it(tmp_path):
+def test_recording_a_run_does_not_change_it(tmp_path, monkeypatch):
     """The depth is drawn where it is read (sim.camera.LazyCleanDepth), to float rounding of
     the block drawn: the recording reads the whole image after perception has read its block,
-    so perception sees the same floats, and the run is the same, with or without it."""
+    so perception sees the same floats, and the run is the same, with or without it. Open3D
+    runs on one thread, as in `regassist reproduce`: with its pool the start-up registration's
+    sums vary in their last bits from run to run (registration error 1e-13 mm apart)."""
     import argparse
 
     import numpy as np
 
     from scenarios import lab
     from scenarios.recording import Recorder
+    from sim._open3d import THREADS_ENV, apply_thread_limit
+
+    monkeypatch.setenv(THREADS_ENV, "1")
+    apply_thread_limit()  # if Open3D is imported already; else o3d() applies it at import
 
     parser = argparse.ArgumentParser()
     lab.add_arguments(parser)
