@@ -111,30 +111,56 @@ def hidden_geoms(model: mujoco.MjModel, hide: np.ndarray):
 
 
 class FrustumCuller:
-    """Which geoms' bounding spheres (``geom_rbound``) lie wholly outside a camera's frustum.
+    """Which geoms' bounding spheres (``geom_rbound``) lie wholly outside a camera's frustum, or
+    outside the part of it that shows one window of the image.
 
     Conservative: a geom is culled only if its bounding sphere is on the outer side of one of
-    the four side planes or entirely behind the camera, so the rendered image cannot change.
-    Planes (``rbound`` 0, infinite) are never culled.
+    the four side planes or entirely behind the camera, so the rendered pixels cannot change
+    (a geom culled for a window has no fragment in it). Planes (``rbound`` 0, infinite) are
+    never culled. A window's planes are those of its pixels grown by
+    :attr:`WINDOW_MARGIN_PX` on every side, so no rounding of a pixel edge can cull a geom
+    that reaches into the window.
     """
 
-    def __init__(self, model: mujoco.MjModel, camera_id: int, aspect: float) -> None:
+    WINDOW_MARGIN_PX = 1
+
+    def __init__(self, model: mujoco.MjModel, camera_id: int, width: int, height: int) -> None:
         self.camera_id = camera_id
-        ty = math.tan(math.radians(float(model.cam_fovy[camera_id])) / 2)
-        tx = ty * aspect
-        # Outward unit normals of the side planes in the camera frame (optical axis -z):
-        # right x = -z tx, left, top y = -z ty, bottom; a point p is outside when n·p > r.
-        n = np.array([[1.0, 0.0, tx], [-1.0, 0.0, tx], [0.0, 1.0, ty], [0.0, -1.0, ty]])
-        self._normals = n / np.linalg.norm(n, axis=1, keepdims=True)
+        self.width, self.height = int(width), int(height)
+        self._ty = math.tan(math.radians(float(model.cam_fovy[camera_id])) / 2)
+        self._tx = self._ty * self.width / self.height
         self._rbound = model.geom_rbound.copy()
         self._cullable = self._rbound > 0
+        self._normals = self.side_normals(None)
 
-    def outside(self, data: mujoco.MjData) -> np.ndarray:
-        """(ngeom,) bool: True for geoms the camera cannot see at this state."""
+    def side_normals(self, window: Window | None) -> np.ndarray:
+        """(4, 3) outward unit normals of the side planes (right, left, top, bottom) in the
+        camera frame C (optical axis -z, y up) of the whole frustum or of ``window``'s part.
+
+        Column c of the image spans x / -z in [-tx + c px, -tx + (c + 1) px] with px =
+        2 tx / width, and row r (0 at the top) y / -z in [ty - (r + 1) py, ty - r py]; a point
+        p is outside a plane when n . p > 0 (by more than r, a sphere of radius r)."""
+        tx, ty = self._tx, self._ty
+        if window is None:
+            u0, u1, v0, v1 = -tx, tx, -ty, ty
+        else:
+            r0, r1, c0, c1 = window
+            m = self.WINDOW_MARGIN_PX
+            px, py = 2.0 * tx / self.width, 2.0 * ty / self.height
+            u0, u1 = -tx + (c0 - m) * px, -tx + (c1 + m) * px
+            v0, v1 = ty - (r1 + m) * py, ty - (r0 - m) * py
+        # right: x / -z <= u1; left: x / -z >= u0; top: y / -z <= v1; bottom: y / -z >= v0.
+        n = np.array([[1.0, 0.0, u1], [-1.0, 0.0, -u0], [0.0, 1.0, v1], [0.0, -1.0, -v0]])
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+    def outside(self, data: mujoco.MjData, window: Window | None = None) -> np.ndarray:
+        """(ngeom,) bool: True for geoms the camera cannot see at this state (in ``window``,
+        (row0, row1, col0, col1) of the image, if given)."""
+        normals = self._normals if window is None else self.side_normals(window)
         c = data.cam_xpos[self.camera_id]
         R = data.cam_xmat[self.camera_id].reshape(3, 3)
         p_cam = (data.geom_xpos - c) @ R  # rows: geom centres in the camera frame
-        out = (p_cam @ self._normals.T > self._rbound[:, None]).any(axis=1)
+        out = (p_cam @ normals.T > self._rbound[:, None]).any(axis=1)
         out |= p_cam[:, 2] > self._rbound
         return out & self._cullable
 
@@ -174,22 +200,27 @@ class _DepthRenderer:
         self._c = np.float32(-0.5 * c - 0.5)
         self._d = np.float32(-0.5 * d)
         self._catmask = int(mujoco.mjtCatBit.mjCAT_STATIC | mujoco.mjtCatBit.mjCAT_DYNAMIC)
-        self._culler = FrustumCuller(model, camera_id, width / height)
+        self._culler = FrustumCuller(model, camera_id, width, height)
 
     def render(self, data: mujoco.MjData, only_geoms: np.ndarray | None = None,
                window: Window | None = None) -> np.ndarray:
         """A new (H, W) float32 planar depth image [m], row 0 at the top.
 
-        Geoms wholly outside the view frustum are not sent to GL (the image is the same, tested;
-        it saves the vertex work of the arm behind the camera). ``only_geoms``: draw these alone.
+        Geoms wholly outside the view frustum (of ``window``'s pixels, if given) are not sent
+        to GL (the pixels are the same, tested; it saves the vertex work of the arm behind the
+        camera and, for a window, of everything beside it). ``only_geoms``: draw these alone.
         ``window`` (row0, row1, col0, col1): only those pixels, as their (row1 - row0,
         col1 - col0) block, drawn into a viewport of that size through the matching part of
         the frustum (:func:`sub_frustum`): a pixel's ray is the same, so is its depth to float
         rounding (within 3 um in a lab run, the same pixels covered). The fill and read-back
-        shrink with the window, the vertex work does not.
+        shrink with the window, and the vertex work with the geoms it culls.
         """
         self._gl.make_current()
-        hide = self._culler.outside(data)  # a new array each call
+        if window is not None:
+            window = check_window(window, self._rect.width, self._rect.height)
+            if window == (0, self._rect.height, 0, self._rect.width):
+                window = None
+        hide = self._culler.outside(data, window)  # a new array each call
         if only_geoms is not None:
             keep = np.zeros_like(hide)
             keep[np.asarray(only_geoms, dtype=int)] = True
@@ -199,8 +230,6 @@ class _DepthRenderer:
                                    self._scene)
         rect, zbuf = self._rect, self._zbuf
         if window is not None:
-            window = check_window(window, self._rect.width, self._rect.height)
-        if window is not None and window != (0, self._rect.height, 0, self._rect.width):
             r0, r1, c0, c1 = window
             for cam in (self._scene.camera[0], self._scene.camera[1]):  # mono: their average
                 halfwidth = cam.frustum_width or (0.5 * self._rect.width / self._rect.height

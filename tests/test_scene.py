@@ -624,7 +624,7 @@ def test_frustum_culling_leaves_the_depth_image_unchanged(lab):
         culled_total += int(culled.sum())
         with_culling = renderer.render(sim.data).copy()
         none = np.zeros_like(culled)
-        renderer._culler.outside = lambda data, none=none: none
+        renderer._culler.outside = lambda data, window=None, none=none: none
         try:
             without = renderer.render(sim.data)
         finally:
@@ -637,6 +637,66 @@ def test_frustum_culling_leaves_the_depth_image_unchanged(lab):
     with hidden_geoms(sim.model, np.ones(sim.model.ngeom, dtype=bool)):
         assert sim.model.geom_group.min() == 5
     assert sim.model.geom_group.max() < 5
+    sim.close()
+
+
+def test_window_planes_hold_the_window_s_rays_and_cull_a_pixel_beyond_its_margin():
+    from sim.camera import FrustumCuller
+
+    model = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><camera name="c" fovy="45"/></worldbody></mujoco>')
+    culler = FrustumCuller(model, 0, 320, 240)
+    rows, cols = 240, 320
+    ty = math.tan(math.radians(22.5))
+    tx = ty * cols / rows
+
+    def ray(r: float, c: float) -> np.ndarray:  # through the image point (row r, column c)
+        return np.array([-tx + 2 * tx * c / cols, ty - 2 * ty * r / rows, -1.0])
+
+    whole = culler.side_normals(None)  # the image's corners lie on two planes each
+    for r, c in [(0, 0), (0, cols), (rows, 0), (rows, cols)]:
+        d = whole @ ray(r, c)
+        assert (np.abs(d) < 1e-12).sum() == 2 and (d <= 1e-12).all()
+    window, m = (100, 130, 40, 90), FrustumCuller.WINDOW_MARGIN_PX
+    n = culler.side_normals(window)
+    for r, c in [(100, 40), (130, 90), (100, 90), (130, 40), (115.5, 65.2)]:  # corners, inside
+        assert (n @ (2.0 * ray(r, c)) <= 1e-12).all()
+    for r, c in [(100 - m, 65), (130 + m, 65), (115, 40 - m), (115, 90 + m)]:  # the margin
+        assert np.abs(n @ ray(r, c)).min() < 1e-12 and (n @ ray(r, c) <= 1e-12).all()
+    for r, c in [(100 - m - 0.5, 65), (130 + m + 0.5, 65), (115, 40 - m - 0.5),
+                 (115, 90 + m + 0.5)]:  # beyond it
+        assert (n @ ray(r, c) > 0).any()
+
+
+def test_culling_for_a_window_leaves_its_pixels_bit_identical(lab):
+    sim = Simulation(lab, SimConfig(resolution=(320, 240)))
+    truth = GroundTruth(sim)
+    start, end = crossing_line(truth.target_world_m, truth.T_world_cam[:3, 3], 0.25)
+    sim.add_agent(LineFollower(sim, LineMotion(tuple(start), tuple(end), 0.4,
+                                               start_delay_s=0.0), 3.0))
+    renderer, rng = sim.camera._renderer, np.random.default_rng(11)
+    culler = renderer._culler
+    extra = 0
+    for _ in range(6):  # the LWR4+ on its way through the view
+        for _ in range(25):
+            sim.step()
+        corners = truth.target_world_m + 0.08 * np.array(  # a box about the bone, as tracked
+            [[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+        bone = sim.camera.window_of(sim.data, corners)
+        r0, c0 = int(rng.integers(0, 200)), int(rng.integers(0, 280))
+        random = (r0, r0 + int(rng.integers(1, 41)), c0, c0 + int(rng.integers(1, 41)))
+        for win in (bone, random, (0, 240, 0, 320)):
+            if win is None:
+                continue
+            extra += int((culler.outside(sim.data, win) & ~culler.outside(sim.data)).sum())
+            block = renderer.render(sim.data, window=win).copy()
+            culler.outside = lambda data, window=None, full=culler.outside: full(data)
+            try:
+                whole_frustum = renderer.render(sim.data, window=win)
+            finally:
+                del culler.outside
+            assert np.array_equal(block, whole_frustum), win
+    assert extra > 0  # windows cull geoms that the whole frustum keeps
     sim.close()
 
 
