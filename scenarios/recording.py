@@ -476,6 +476,7 @@ class Recorder:
         self._pose_pos: list[np.ndarray] = []
         self._pose_quat: list[np.ndarray] = []
         self._pose_first_wall = 0.0
+        self._pose_sent: np.ndarray | None = None  # (bodies, 7): each body's last row sent
         # Buffered rows per entity: path -> (times, values).
         self._columns: dict[str, tuple[list[float], list]] = {}
         # Every path ever buffered, and its kind: "scalar" or "transform".
@@ -653,7 +654,11 @@ class Recorder:
         """Log T_W_body of every body (except the world body) from `data.xpos` / `data.xquat`.
 
         Buffered: sent with rerun's columnar API every `config.pose_batch_frames` frames or
-        `config.max_buffer_s` of wall time, and by `flush()` / `close()`.
+        `config.max_buffer_s` of wall time, and by `flush()` / `close()`. A batch is sent only
+        for the bodies whose pose changed since their last row sent (exactly, float for
+        float): rerun shows an entity's latest transform, so a body that stays put (the table,
+        the arms' bases, a resting arm) keeps its first row and costs no more sends; in the
+        lab a send was ~0.8 ms a body.
         """
         self._check_open()
         t = _check_time(sim_time_s)
@@ -666,6 +671,7 @@ class Recorder:
             self._flush_poses()
             self._pose_model = model
             self._pose_paths = body_paths(model)[1:]
+            self._pose_sent = None
         if not self._pose_t:
             self._pose_first_wall = time.monotonic()
         self._pose_t.append(t)
@@ -682,7 +688,14 @@ class Recorder:
         pos = np.stack(self._pose_pos)  # (frames, bodies, 3)
         quat = np.stack(self._pose_quat)  # (frames, bodies, 4) xyzw
         self._pose_t, self._pose_pos, self._pose_quat = [], [], []
-        for j, path in enumerate(self._pose_paths):
+        rows = np.concatenate([pos, quat], axis=2)  # (frames, bodies, 7)
+        if self._pose_sent is None:
+            changed = np.ones(rows.shape[1], dtype=bool)
+        else:
+            changed = (rows != self._pose_sent[None]).any(axis=(0, 2))
+        self._pose_sent = rows[-1].copy()  # the latest row of each body, sent or kept
+        for j in np.flatnonzero(changed):
+            path = self._pose_paths[j]
             self._rec.send_columns(
                 path,
                 indexes=times,

@@ -290,6 +290,34 @@ def test_body_poses_are_on_the_timeline_and_match_mujoco(recorded, model):
     assert R.body_path("world") not in s or "Transform3D" not in s[R.body_path("world")]
 
 
+def test_a_body_is_sent_again_only_once_its_pose_changed(tmp_path):
+    model = mujoco.MjModel.from_xml_string("""<mujoco><worldbody>
+      <body name="fixed" pos="1 0 0"><geom size="0.1"/></body>
+      <body name="rests" pos="0 1 0"><joint name="slide" type="slide"/><geom size="0.1"/></body>
+      <body name="moves" pos="0 -1 0"><freejoint/><geom size="0.1"/></body>
+    </worldbody></mujoco>""")
+    model.opt.gravity[:] = 0.0
+    data = mujoco.MjData(model)
+    data.qvel[1:4] = [0.3, -0.2, 0.5]  # "moves" drifts from the first step on
+    path = tmp_path / "poses.rrd"
+    times = [0.01 * i for i in range(1, 31)]
+    config = R.RecorderConfig(pose_batch_frames=4, max_buffer_s=3600.0)  # batches by count
+    with R.Recorder("poses", save_path=path, config=config) as rec:
+        for i, t in enumerate(times):
+            if i == 14:
+                data.qvel[0] = 1.0  # "rests" starts to slide in frame 14 (batch 12-15)
+            mujoco.mj_step(model, data)
+            rec.log_body_poses(model, data, t)
+    # the first batch goes out whole; after it, only what moved
+    np.testing.assert_allclose(R.rrd_times(path, R.body_path("fixed")), times[:4], atol=1e-9)
+    np.testing.assert_allclose(R.rrd_times(path, R.body_path("moves")), times, atol=1e-9)
+    # resting: the first batch, then every batch from the one it started moving in
+    np.testing.assert_allclose(R.rrd_times(path, R.body_path("rests")),
+                               times[:4] + times[12:], atol=1e-9)
+    trans = _rows(path, R.body_path("rests"), "Transform3D:translation")
+    assert trans[4][1][0][2] == 0.0 and trans[-1][1][0][2] > 0.01  # along the slide (z)
+
+
 def test_camera_pinhole_depth_and_points(recorded):
     path, frames = recorded
     s = R.summarize_rrd(path)
