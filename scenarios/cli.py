@@ -1,7 +1,8 @@
 """The ``regassist`` command line. Each scenario module provides NAME, HELP, add_arguments, run.
 
-Exit codes: 0 success; 1 the run failed (physics diverged), its recording is kept; 2 bad input
-(one line on stderr naming the value and what is allowed); 3 no OpenGL backend for rendering.
+Exit codes: 0 success; 1 the run failed (physics diverged), its recording is kept, or some runs
+of a sweep failed (their rows in results.csv say why); 2 bad input (one line on stderr naming
+the value and what is allowed); 3 no OpenGL backend for rendering (or a bad ``MUJOCO_GL``).
 """
 
 from __future__ import annotations
@@ -9,11 +10,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 
 import sim  # noqa: F401  (chooses the OpenGL backend before mujoco is imported)
 from scenarios import heap
-from sim.gl import RenderBackendError
+from sim.gl import RenderBackendError, invalid_backend_error
 
 # The scenario modules, and scenarios.common with them, are imported by build_parser(), not
 # here: `regassist sweep --jobs N` starts its workers before that second of imports (see main).
@@ -49,6 +51,9 @@ class OneLineParser(argparse.ArgumentParser):
     """argparse, but errors are one line (no usage dump) and exit code 2."""
 
     def error(self, message: str):  # noqa: D401
+        missing = re.fullmatch(r"argument (--[\w-]+): expected one argument", message)
+        if missing:  # argparse reads a value such as -0.2,0.2 as an option
+            message += f" (a value that starts with '-' goes as {missing.group(1)}=VALUE)"
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
@@ -56,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(
         prog="regassist",
         description="MuJoCo testbed for a smart registration assistant (Liu et al., CAOS 2017).",
-        epilog="Exit codes: 0 ok, 1 run failed (recording kept), 2 bad input, 3 no OpenGL.")
+        epilog="Exit codes: 0 ok, 1 run failed (recording kept) or some runs of a sweep did, "
+               "2 bad input, 3 no OpenGL.")
     sub = parser.add_subparsers(dest="scenario", metavar="SCENARIO", parser_class=OneLineParser)
     sub.required = True
     for mod in _scenario_modules():
@@ -70,6 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     """The program: ``argv`` None reads the command line and tunes this process's garbage
     collector (see :mod:`scenarios.heap`); a list (from Python, as the tests call it) does not."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    bad_gl = invalid_backend_error()
+    if bad_gl is not None:
+        print(f"regassist: error: {bad_gl}", file=sys.stderr)
+        return 3
     program = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     passthrough: list[str] = []
@@ -114,6 +124,10 @@ def _main(argv: list[str], passthrough: list[str], program: bool = False) -> int
         print(f"{prog}: error: {text}", file=sys.stderr)
         return 2
     common.emit_summary(summary, getattr(args, "json", False))
+    if summary.get("runs_failed"):  # a sweep: the others finished, the failures are rows
+        print(f"{prog}: {summary['runs_failed']} of {summary['runs_total']} runs failed; "
+              f"see {summary.get('results_csv', 'results.csv')}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -45,16 +45,42 @@ def _backend_works(name: str) -> bool:
     return result.returncode == 0
 
 
+_OFF = ("disable", "disabled", "off", "false", "0")
+_invalid_choice: str | None = None  # a MUJOCO_GL the user set that MuJoCo would refuse
+
+
+def valid_backends() -> tuple[str, ...]:
+    """The rendering ``MUJOCO_GL`` values both MuJoCo's bindings and dm_control accept (exactly,
+    lower case; dm_control refuses ``glx`` and ``EGL``), besides the ones that turn rendering
+    off and the enable-synonyms."""
+    return ("egl", "osmesa", "glfw")
+
+
+def invalid_backend_error() -> str | None:
+    """The one-line error for a ``MUJOCO_GL`` that MuJoCo would refuse (None if it is fine)."""
+    if _invalid_choice is None:
+        return None
+    return (f"MUJOCO_GL={_invalid_choice!r} is not a MuJoCo rendering backend; allowed: "
+            f"{', '.join(valid_backends())} or disabled (or leave it unset to pick one)")
+
+
 def select_backend() -> str:
     """Set ``MUJOCO_GL`` (if unset) to the first backend that renders; return the choice.
 
     A user's explicit ``MUJOCO_GL`` is kept. With a display, MuJoCo's own default (GLFW) is kept.
     Without one, EGL then OSMesa are probed in a subprocess (about 0.3 s, once per process). If
     neither works, ``MUJOCO_GL`` is set to ``disabled`` so that importing mujoco still succeeds for
-    physics-only work; :func:`require_rendering` then raises with install hints.
+    physics-only work; :func:`require_rendering` then raises with install hints. So does a
+    ``MUJOCO_GL`` that MuJoCo would refuse at import (a traceback otherwise): it is replaced by
+    ``disabled`` and named in the error (:func:`invalid_backend_error`; the CLI stops on it).
     """
+    global _invalid_choice
     chosen = os.environ.get("MUJOCO_GL")
     if chosen:
+        if chosen not in (*_OFF, "enable", "enabled", "on", "true", "1", *valid_backends()):
+            _invalid_choice = chosen
+            os.environ["MUJOCO_GL"] = "disabled"
+            return "disabled"
         return chosen
     if sys.platform != "linux" or os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
         return ""
@@ -71,7 +97,9 @@ def select_backend() -> str:
 def require_rendering() -> None:
     """Raise :class:`RenderBackendError` when offscreen rendering was found impossible."""
     backend = os.environ.get("MUJOCO_GL", "")
-    if backend.lower() in ("disable", "disabled", "off", "false", "0"):
+    if _invalid_choice is not None:
+        raise RenderBackendError(invalid_backend_error())
+    if backend.lower() in _OFF:
         raise RenderBackendError(
             f"no OpenGL backend for offscreen rendering (tried {', '.join(BACKENDS)}); "
             + INSTALL_HINT

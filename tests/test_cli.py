@@ -144,6 +144,17 @@ def test_no_opengl_backend_exits_3(tmp_path):
     assert "libegl1" in proc.stderr
 
 
+@pytest.mark.parametrize("value", ["foo", "EGL", "glx"])
+def test_a_bad_mujoco_gl_exits_3_with_one_line(value, tmp_path):
+    env = dict(os.environ, MUJOCO_GL=value)
+    proc = subprocess.run([sys.executable, "-m", "scenarios", "--help"], capture_output=True,
+                          text=True, cwd=tmp_path, env=env, timeout=120)
+    assert proc.returncode == 3 and proc.stdout == ""
+    assert proc.stderr == (f"regassist: error: MUJOCO_GL={value!r} is not a MuJoCo rendering "
+                           "backend; allowed: egl, osmesa, glfw or disabled (or leave it unset "
+                           "to pick one)\n")
+
+
 @pytest.mark.slow
 def test_nan_stops_run_with_message_and_keeps_recording(tmp_path):
     rrd = tmp_path / "fail.rrd"
