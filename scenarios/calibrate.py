@@ -309,7 +309,7 @@ def _poses(text: str) -> int:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--poses", type=_poses, default=12, help="calibration poses (default 12)")
-    p.add_argument("--frames-per-pose", type=common.int_at_least(1, "--frames-per-pose"),
+    p.add_argument("--frames-per-pose", type=common.int_at_least(1),
                    default=1,
                    help="depth frames registered and averaged per pose (default 1)")
     p.add_argument("--method", choices=["park_martin", "tsai_lenz"], default="park_martin")

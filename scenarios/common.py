@@ -8,6 +8,7 @@ import contextlib
 import gc
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -73,18 +74,37 @@ def nonneg_float(unit: str):
     return parse
 
 
-def int_at_least(minimum: int, flag: str):
-    """argparse type: an integer >= ``minimum``, errors naming ``flag``."""
+def int_at_least(minimum: int):
+    """argparse type: an integer >= ``minimum`` (argparse's error names the option)."""
     def parse(text: str) -> int:
         try:
             n = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
         if n < minimum:
-            raise argparse.ArgumentTypeError(f"{flag} {n}: must be >= {minimum}")
+            raise argparse.ArgumentTypeError(f"{n} must be an integer >= {minimum}")
         return n
 
+    parse.__name__ = f"integer >= {minimum}"
     return parse
+
+
+def check_output_path(option: str, path: Path | str | None) -> None:
+    """Raise :class:`UsageError` naming ``option`` if a file cannot be written at ``path``: a
+    folder on its way is a file, or the nearest existing folder is not writable. Run before
+    anything starts, so a run is not lost for want of a place to write its output."""
+    if path is None:
+        return
+    path = Path(path)
+    if path.is_dir():
+        raise UsageError(f"{option} {path}: is a folder; give a file path")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise UsageError(f"{option} {path}: {parent} is a file, not a folder")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise UsageError(f"{option} {path}: the folder {parent} is not writable")
+            return
 
 
 def resolution(text: str) -> tuple[int, int]:
@@ -95,14 +115,16 @@ def resolution(text: str) -> tuple[int, int]:
 
 
 def add_recording_args(parser: argparse.ArgumentParser) -> None:
-    """``--save/--spawn/--connect/--json`` (Rerun's script args plus ``--spawn``)."""
+    """``--save/--spawn/--connect/--json`` (Rerun's script args plus ``--spawn``). Of Rerun's,
+    ``--headless`` is what every run is anyway (no viewer unless ``--spawn``), and ``--serve``
+    and ``--stdout`` are refused (:func:`recording_target`)."""
     g = parser.add_argument_group("recording")
     rr.script_add_args(g)
     g.add_argument("--spawn", action="store_true", help="spawn a Rerun viewer and stream to it")
     g.add_argument("--record-hz", type=positive_float("Hz"), default=10.0,
                    help="rate at which depth and cloud are recorded (default 10; the arms and "
                         "plots are recorded at the camera rate)")
-    g.add_argument("--max-points", type=int, default=10_000,
+    g.add_argument("--max-points", type=int_at_least(1), default=10_000,
                    help="cloud points recorded per camera frame (default 10000)")
     g.add_argument("--json", action="store_true",
                    help="print the run's summary as one JSON line on stdout (nothing else)")
@@ -117,15 +139,21 @@ def add_obstacle_args(parser: argparse.ArgumentParser, *, offset: bool = False) 
                              "(default 0.25, 0.85 m from the camera: inside the sensor's range)")
     if offset:
         parser.add_argument("--crossing-offset-m", type=nonneg_float("m"), default=0.0,
-                            help="closest distance of the tip's line to the line of sight [m]")
+                            help="closest distance of the tip's line to the line of sight [m] "
+                                 "(default 0; the LWR4+ reaches lines up to about 0.2 m off at "
+                                 "the default height, a farther one is refused)")
 
 
 def add_sim_args(parser: argparse.ArgumentParser, *, bone: bool = True) -> None:
     g = parser.add_argument_group("simulation")
-    g.add_argument("--seed", type=int, default=0, help="seed for every random draw (default 0)")
-    g.add_argument("--physics-hz", type=positive_float("Hz"), default=500.0)
-    g.add_argument("--control-hz", type=positive_float("Hz"), default=100.0)
-    g.add_argument("--depth-hz", type=positive_float("Hz"), default=30.0)
+    g.add_argument("--seed", type=int_at_least(0), default=0,
+                   help="seed for every random draw, an integer >= 0 (default 0)")
+    g.add_argument("--physics-hz", type=positive_float("Hz"), default=500.0,
+                   help="physics rate [Hz], at least 500 (default 500)")
+    g.add_argument("--control-hz", type=positive_float("Hz"), default=100.0,
+                   help="controller rate [Hz], a divisor of --physics-hz (default 100)")
+    g.add_argument("--depth-hz", type=positive_float("Hz"), default=30.0,
+                   help="depth camera rate [Hz], at most --control-hz (default 30, the Xtion's)")
     g.add_argument("--resolution", type=resolution, default=(640, 480),
                    help=f"depth mode: {', '.join(RESOLUTIONS)} (default 640x480)")
     g.add_argument("--noise", choices=["none", "xtion"], default="xtion",
@@ -164,6 +192,11 @@ def recording_target(args: argparse.Namespace, scenario: str) -> dict:
     if getattr(args, "stdout", False):
         raise UsageError("--stdout is not supported: stdout carries the --json summary; "
                          "use --save PATH.rrd")
+    if getattr(args, "serve", False):
+        raise UsageError("--serve is not supported: a run ends when its loop does; use "
+                         "--spawn, --connect [--url URL] or --save PATH.rrd")
+    if getattr(args, "headless", False) and args.spawn:
+        raise UsageError("--headless and --spawn contradict each other; give one")
     save = Path(args.save) if args.save else None
     connect = args.url if args.connect or args.url else None
     if args.connect and not args.url:
@@ -173,6 +206,7 @@ def recording_target(args: argparse.Namespace, scenario: str) -> dict:
     if save is not None:
         if save.suffix != ".rrd":
             raise UsageError(f"--save {save}: the file must end in .rrd")
+        check_output_path("--save", save)
         save.parent.mkdir(parents=True, exist_ok=True)
     return {"save_path": save, "spawn": args.spawn, "connect": connect}
 

@@ -54,7 +54,43 @@ PLOTS = ["los_distance_m", "angle_ab_deg", "visible_fraction", "registration_err
 PLOTS_WITH = {"los_distance_m": ("los_tip_distance_m",),
               "obstacle_detected": ("obstacle_in_cone_truth", "tracking")}
 DEFAULT_HANDEYE = common.DEFAULT_OUT_DIR / "handeye.json"
+# Each planner's numbers in the summary's "runs" (what `regassist sweep lab --metric` plots).
+METRICS = ("los_distance_mean_m", "los_distance_min_m", "los_tip_distance_mean_m",
+           "los_tip_distance_min_m", "angle_min_deg", "visible_fraction_min",
+           "visible_fraction_mean", "registration_error_mm_median", "registration_error_mm_max",
+           "tracking_lost_frames", "frames_without_pose", "tracking_ms_median",
+           "detection_latency_ms", "dropped_frames", "occlusion_pose_frames",
+           "reacquire_after_occlusion_s", "arm_contacts", "joint_limit_violations",
+           "sim_time_s", "real_time_factor")
 TRE_VERTICES = 2000
+
+
+def validate(args: argparse.Namespace) -> None:
+    """Raise :class:`common.UsageError` naming a bad value, before anything runs (``regassist
+    lab`` and, before any of its runs, ``regassist sweep lab``). What only a plan can tell, a
+    line out of the LWR4+'s reach, is refused when the first planner's run is set up."""
+    from sim.obstacle import MAX_SPEED_MPS
+
+    if args.obstacle_speed > MAX_SPEED_MPS:
+        raise common.UsageError(f"--obstacle-speed {args.obstacle_speed:g} m/s is outside the "
+                                f"allowed (0, {MAX_SPEED_MPS:g}]")
+    if not args.crossing_height_m < args.camera_distance_m:
+        raise common.UsageError(
+            f"--crossing-height-m {args.crossing_height_m:g} must be in (0, "
+            f"--camera-distance-m {args.camera_distance_m:g}): the tip crosses the line of "
+            "sight between the bone and the camera")
+    if args.bone is not None:
+        if args.bone_units is None:
+            raise common.UsageError(f"--bone {args.bone} needs --bone-units; allowed: m, mm")
+        if not Path(args.bone).is_file():
+            raise common.UsageError(f"--bone {args.bone}: no such file")
+    outputs = [("--figure", args.figure), ("--series", args.series), ("--save", args.save)]
+    if not Path(args.handeye).exists():  # calibrated now and stored there
+        outputs.append(("--handeye", args.handeye))
+    for option, path in outputs:
+        common.check_output_path(option, path)
+    if args.series is not None and Path(args.series).suffix != ".npz":
+        raise common.UsageError(f"--series {args.series}: the file must end in .npz")
 
 
 def planners_list(text: str) -> tuple[str, ...]:
@@ -82,7 +118,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--handeye", type=Path, default=DEFAULT_HANDEYE,
                    help=f"stored hand-eye calibration; calibrated and saved there if missing "
                         f"(default {DEFAULT_HANDEYE})")
-    p.add_argument("--calibration-poses", type=common.int_at_least(3, "--calibration-poses"),
+    p.add_argument("--calibration-poses", type=common.int_at_least(3),
                    default=8,
                    help="poses of a start-up calibration (default 8)")
     p.add_argument("--plan-cache", type=Path, default=None, metavar="DIR",
@@ -209,7 +245,7 @@ class PlannerRun:
         from perception.tracking import Tracker
         from scenarios.calibrate import table_height_m, user_roi
         from sim.kinematics import ArmModel
-        from sim.obstacle import LineFollower, LineMotion, crossing_line
+        from sim.obstacle import PLAN_TOLERANCE_M, LineFollower, LineMotion, crossing_line
         from sim.scene import PHANTOM_PARTS, build_scene
         from sim.simulation import Simulation
         from sim.truth import GroundTruth
@@ -260,8 +296,16 @@ class PlannerRun:
         # "The crossing": while the tip is inside the cone of the camera's start pose.
         self.crossing_radius = args.crossing_height_m * math.tan(math.radians(15.0))
         self.duration = args.duration or (self.motion.start_delay_s + self.motion.travel_s + 1.5)
-        self.sim.add_agent(LineFollower(self.sim, self.motion, self.duration,
-                                        plan_cache_dir=args.plan_cache))
+        follower = LineFollower(self.sim, self.motion, self.duration,
+                                plan_cache_dir=args.plan_cache)
+        if follower.plan_error_m > PLAN_TOLERANCE_M:
+            self.sim.close()
+            raise common.UsageError(
+                f"the LWR4+ cannot follow the crossing line of --crossing-height-m "
+                f"{args.crossing_height_m:g} and --crossing-offset-m {args.crossing_offset_m:g}:"
+                f" its plan leaves the line by up to {follower.plan_error_m * 1e3:.0f} mm "
+                f"(allowed: {PLAN_TOLERANCE_M * 1e3:g} mm): the line is out of its reach")
+        self.sim.add_agent(follower)
         self.series = Series()
         self.logged = _Logged()
         self.target_est: np.ndarray | None = None
@@ -615,8 +659,7 @@ def _cone_rays(target: np.ndarray, cam: np.ndarray, half_deg: float, n: int = 12
 def run(args: argparse.Namespace) -> dict:
     from scenarios import recording as R
 
-    if args.bone is not None and args.bone_units is None:
-        raise common.UsageError(f"--bone {args.bone} needs --bone-units; allowed: m, mm")
+    validate(args)
     target = common.recording_target(args, NAME)
     t_setup = time.perf_counter()
     X, handeye_info = handeye_estimate(args)

@@ -117,7 +117,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="depth mode: 640x480 or 320x240 (default 640x480)")
     r.add_argument("--noise", choices=["none", "xtion"], default="xtion",
                    help="depth noise model (default xtion)")
-    r.add_argument("--seed", type=int, default=0, help="seed of the depth noise (default 0)")
+    r.add_argument("--seed", type=common.int_at_least(0), default=0,
+                   help="seed of the depth noise, an integer >= 0 (default 0)")
     r.add_argument("--obstacle-radius-m", type=common.positive_float("m"),
                    default=RobotModeConfig.obstacle_sphere_radius_m,
                    help="radius of the rendered obstacle sphere, 0.005-0.05 (default "

@@ -467,7 +467,11 @@ class Recorder:
         self._rec = rr.RecordingStream(app_id, recording_id=recording_id)
         # Everything is on `sim_time`; a wall-clock timeline would only make recordings differ.
         self._rec.set_log_time_enabled(False)
-        self._rec.set_sinks(*sinks)
+        try:
+            self._rec.set_sinks(*sinks)
+        except RuntimeError as err:  # rerun's, e.g. "Failed to create file ..."
+            first = str(err).strip().splitlines()[0] if str(err).strip() else repr(err)
+            raise OSError(f"cannot record to {save_path or connect}: {first}") from None
         self._closed = False
         self._pinhole_key: tuple[int, int, float] | None = None
         self._pose_model: mujoco.MjModel | None = None

@@ -57,9 +57,9 @@ def _yaw_range(text: str) -> float:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--trials", type=common.int_at_least(1, "--trials"), default=100,
+    p.add_argument("--trials", type=common.int_at_least(1), default=100,
                    help="bone trials (default 100)")
-    p.add_argument("--decoys", type=common.int_at_least(0, "--decoys"), default=None,
+    p.add_argument("--decoys", type=common.int_at_least(0), default=None,
                    help="extra decoy trials: sphere, box, removed in turn (default trials/5)")
     p.add_argument("--yaw-range-deg", type=_yaw_range, default=180.0,
                    help="yaw uniform in ±this [deg] (default 180: any yaw)")

@@ -40,7 +40,8 @@ EXTRA_SPEEDS_MPS = (0.15,)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", type=Path, default=common.DEFAULT_OUT_DIR / "reproduce")
+    p.add_argument("--out", type=Path, default=common.DEFAULT_OUT_DIR / "reproduce",
+                   help="folder of the figures, tables and REPORT.md (default out/reproduce)")
     p.add_argument("--jobs", type=int, default=2, help="lab runs in parallel (default 2)")
     p.add_argument("--speeds", default=",".join(map(str, SPEEDS_MPS)),
                    help="obstacle speeds of the lab runs and Figure 5 [m/s] "
@@ -51,7 +52,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resolution", type=common.resolution, default=(320, 240),
                    help="depth mode of the lab runs (default 320x240)")
     p.add_argument("--robot", action="store_true", help="also run paper-sim in robot mode")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=common.int_at_least(0), default=0,
+                   help="seed of every run, an integer >= 0 (default 0)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
 
 

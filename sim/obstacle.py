@@ -31,6 +31,14 @@ from dm_control import mjcf
 from sim.robots import LWR4
 from sim.scene import LWR4_PREFIX, SceneConfig
 
+MAX_SPEED_MPS = 1.0
+"""The fastest obstacle line allowed [m/s]: 2.5x the paper's fastest crossing (0.4 m/s). Whether
+the LWR4+ can follow a given line is its plan's to say (:data:`PLAN_TOLERANCE_M`)."""
+
+PLAN_TOLERANCE_M = 0.005
+"""The most a line plan's tip may leave its line [m] before the line counts as out of the
+LWR4+'s reach (the lab's lines plan to within 0.4 mm; an unreachable one by metres)."""
+
 
 @dataclass(frozen=True)
 class LineMotion:
@@ -49,8 +57,9 @@ class LineMotion:
     accel_mps2: float = 2.0
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.speed_mps) and 0 < self.speed_mps <= 1.0):
-            raise ValueError(f"obstacle speed {self.speed_mps} m/s is outside the allowed (0, 1]")
+        if not (math.isfinite(self.speed_mps) and 0 < self.speed_mps <= MAX_SPEED_MPS):
+            raise ValueError(f"obstacle speed {self.speed_mps} m/s is outside the allowed "
+                             f"(0, {MAX_SPEED_MPS:g}]")
         if self.length_m < 1e-3:
             raise ValueError("obstacle line must be at least 1 mm long")
         if not (math.isfinite(self.start_delay_s) and self.start_delay_s >= 0):

@@ -22,7 +22,11 @@ def test_short_lab_run_writes_summary_figure_and_recording(tmp_path):
     summary = json.loads(proc.stdout)
     runs = {r["planner"]: r for r in summary["runs"]}
     assert set(runs) == {"static", "paper"}
-    for r in runs.values():
+    from scenarios.lab import METRICS
+
+    for r in runs.values():  # lab.METRICS (what sweep --metric allows) are the numbers of a run
+        assert set(METRICS) == {k for k, v in r.items()
+                                if k not in ("planner", "occlusion_lost")}
         assert r["arm_contacts"] == 0 and r["joint_limit_violations"] == 0
         assert r["registration_error_mm_median"] < 2.0
         assert r["los_tip_distance_mean_m"] is not None
@@ -74,6 +78,63 @@ def test_lab_bad_input(argv, message, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--obstacle-speed", "5"], "--obstacle-speed 5 m/s is outside the allowed (0, 1]"),
+        (["--crossing-height-m", "1.1"],
+         "--crossing-height-m 1.1 must be in (0, --camera-distance-m 1.1): the tip crosses the "
+         "line of sight between the bone and the camera"),
+        (["--bone", "missing.stl", "--bone-units", "mm"], "--bone missing.stl: no such file"),
+        (["--bone", "missing.stl"], "--bone missing.stl needs --bone-units; allowed: m, mm"),
+        (["--handeye", "afile/he.json"], "--handeye afile/he.json: afile is a file, not a folder"),
+        (["--figure", "afile/f.png"], "--figure afile/f.png: afile is a file, not a folder"),
+        (["--series", "afile/s.npz"], "--series afile/s.npz: afile is a file, not a folder"),
+        (["--series", "s.txt"], "--series s.txt: the file must end in .npz"),
+        (["--save", "afile/a.rrd"], "--save afile/a.rrd: afile is a file, not a folder"),
+        (["--save", "out"], "--save out: the file must end in .rrd"),
+        (["--serve"], "--serve is not supported: a run ends when its loop does; use --spawn, "
+                      "--connect [--url URL] or --save PATH.rrd"),
+        (["--headless", "--spawn"], "--headless and --spawn contradict each other; give one"),
+    ],
+)
+def test_lab_bad_values_stop_before_the_calibration(argv, message, capsys, tmp_path,
+                                                     monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("")
+    code = main(["lab", "--handeye", "he.json", *argv])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err == f"regassist lab: error: {message}\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]  # nothing ran, nothing made
+
+
+def test_lab_seed_and_max_points_name_their_option(capsys):
+    for argv, message in ((["--seed", "-1"], "argument --seed: -1 must be an integer >= 0"),
+                          (["--max-points", "0"],
+                           "argument --max-points: 0 must be an integer >= 1")):
+        with pytest.raises(SystemExit) as exc:
+            main(["lab", *argv])
+        assert exc.value.code == 2
+        assert capsys.readouterr().err == f"regassist lab: error: {message}\n"
+
+
+@pytest.mark.slow
+def test_a_line_out_of_the_lwr4_reach_is_refused_before_the_run(tmp_path, capsys):
+    rrd = tmp_path / "far.rrd"
+    code = main(["lab", "--resolution", "320x240", "--planners", "static", "--handeye",
+                 str(tmp_path / "he.json"), "--calibration-poses", "6", "--crossing-offset-m",
+                 "0.5", "--save", str(rrd), "--plan-cache", str(tmp_path / "plans")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith("regassist lab: error: the LWR4+ cannot follow the crossing line of "
+                          "--crossing-height-m 0.25 and --crossing-offset-m 0.5: its plan leaves "
+                          "the line by up to ")
+    assert err.endswith(" mm (allowed: 5 mm): the line is out of its reach\n")
+    assert len(err.splitlines()) == 1
+    assert (tmp_path / "he.json").exists()  # the calibration before it is kept for the next run
 
 
 @pytest.mark.slow

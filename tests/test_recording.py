@@ -318,6 +318,18 @@ def test_a_body_is_sent_again_only_once_its_pose_changed(tmp_path):
     assert trans[4][1][0][2] == 0.0 and trans[-1][1][0][2] > 0.01  # along the slide (z)
 
 
+def test_a_sink_rerun_cannot_open_is_an_oserror_naming_the_file(tmp_path, monkeypatch):
+    def refuse(self, *sinks):
+        raise RuntimeError("Failed to create file: Permission denied (os error 13)\nmore")
+
+    monkeypatch.setattr(R.rr.RecordingStream, "set_sinks", refuse)
+    path = tmp_path / "locked" / "run.rrd"
+    with pytest.raises(OSError) as e:
+        R.Recorder("t", save_path=path)
+    assert str(e.value) == (f"cannot record to {path}: Failed to create file: Permission "
+                            "denied (os error 13)")
+
+
 def test_camera_pinhole_depth_and_points(recorded):
     path, frames = recorded
     s = R.summarize_rrd(path)

@@ -114,7 +114,7 @@ def _meshes(tmp):
 
 
 BAD = [
-    (["--trials", "0"], "argument --trials: --trials 0: must be >= 1"),
+    (["--trials", "0"], "argument --trials: 0 must be an integer >= 1"),
     (["--bone", "{tmp}/nope.stl", "--bone-units", "m"], "mesh file not found: {tmp}/nope.stl"),
     (["--bone", "{tmp}/empty.stl", "--bone-units", "m"],
      "cannot read mesh {tmp}/empty.stl: file too short for a binary STL (0 bytes, need at least "
