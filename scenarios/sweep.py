@@ -37,7 +37,7 @@ import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -142,11 +142,13 @@ def spread_seeds(runs: list[Run], lanes: int) -> list[Run]:
     return out
 
 
-def validate_grid(runs: list[Run]) -> None:
-    """Parse every run's argv with the scenario's own parser, before anything starts."""
+def validate_grid(runs: list[Run]):
+    """Parse every run's argv with the scenario's own parser, before anything starts, and run
+    the scenario's ``validate(args)`` on it if it has one; return the scenario's module."""
     from scenarios.cli import build_parser
 
     parser = build_parser()
+    module = None
     for run in runs:
         captured = io.StringIO()
         try:
@@ -156,9 +158,20 @@ def validate_grid(runs: list[Run]) -> None:
             why = captured.getvalue().strip().split(": error: ")[-1]
             raise ValueError(f"the scenario refused its options for run {run.run_id}: {why} "
                              f"({' '.join(run.argv)})") from None
-        check = getattr(args._module, "validate", None)
+        module = args._module
+        check = getattr(module, "validate", None)
         if check is not None:
             check(args)
+    return module
+
+
+def check_metric(metric: str | None, module, scenario: str) -> None:
+    """Refuse a ``--metric`` the scenario does not report (its ``METRICS``, where it lists
+    them), before any run starts."""
+    metrics = getattr(module, "METRICS", None)
+    if metric is not None and metrics is not None and metric not in metrics:
+        raise ValueError(f"--metric {metric!r} is not a metric of {scenario}; allowed: "
+                         f"{', '.join(metrics)}")
 
 
 def _prepare(todo: list[Run]) -> None:
@@ -360,7 +373,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grid", action="append", default=[], metavar="OPTION=VALUES",
                    help="any other scenario option, e.g. --grid speed-ratios=1.2,1.5")
     p.add_argument("--jobs", type=int, default=1, help="local worker processes (default 1)")
-    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="local worker processes, or a Ray cluster (default local)")
     p.add_argument("--ray-address", default=None,
                    help="Ray cluster address (default: start a local Ray instance)")
     p.add_argument("--metric", default=None,
@@ -395,7 +409,7 @@ def run(args: argparse.Namespace) -> dict:
     _open3d.threads_from_env()  # a bad REGASSIST_OPEN3D_THREADS stops here, not in every run
     fixed = list(getattr(args, "rest", []))
     runs = build_grid(args.target, _axes(args), fixed)
-    validate_grid(runs)
+    check_metric(args.metric, validate_grid(runs), args.target)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     table = ResultsTable(out / "results.csv", [o.lstrip("-") for o, _ in runs[0].params])
@@ -420,23 +434,26 @@ def run(args: argparse.Namespace) -> dict:
     t0 = time.perf_counter()
     interrupted = completed = False
     closer = None
-    lanes: list[threading.Thread] = []  # this process's own lane (with --jobs >= 2)
+    own = OwnLane()  # this process's own lane (with --jobs >= 2)
+
+    def record(r: Run, result: dict) -> None:
+        params = {o.lstrip("-"): v for o, v in r.params}
+        base = {"run_id": r.run_id, "status": result["status"], "error": result["error"],
+                "run_wall_time_s": round(result["wall_time_s"], 3),
+                "run_pid": result.get("pid"),
+                "run_started_unix_s": _rounded(result.get("started_unix_s")), **params}
+        rows = [{**base, **row} for row in _flatten(result["summary"])] or [base]
+        table.add(rows)
+        progress.update(result["status"] != "ok")
+
     try:
         _prepare(todo)
-        for r, result in _execute(todo, out, args, pools, n_workers, lanes):
-            params = {o.lstrip("-"): v for o, v in r.params}
-            base = {"run_id": r.run_id, "status": result["status"], "error": result["error"],
-                    "run_wall_time_s": round(result["wall_time_s"], 3),
-                    "run_pid": result.get("pid"),
-                    "run_started_unix_s": _rounded(result.get("started_unix_s")), **params}
-            rows = [{**base, **row} for row in _flatten(result["summary"])] or [base]
-            table.add(rows)
-            progress.update(result["status"] != "ok")
+        for r, result in _execute(todo, out, args, pools, n_workers, own):
+            record(r, result)
         completed = True
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        progress.close()
         if completed and pools:
             # The workers' exit (0.3-0.5 s each: GL, Open3D and interpreter teardown) runs on a
             # thread while the tables and the report are written; joined below.
@@ -445,7 +462,11 @@ def run(args: argparse.Namespace) -> dict:
         else:  # interrupted or failed: a worker's run in flight must not hold up the exit
             for pool in pools:
                 _terminate(pool)
-            _wait_for_own_lane(lanes)
+            _wait_for_own_lane(own)
+            for r, result in own.unclaimed():  # it finished after all: kept, not run again
+                if result["error"] != "KeyboardInterrupt":
+                    record(r, result)
+        progress.close()
     try:
         parquet = table.write_parquet()
         failed = sorted({r["run_id"] for r in table.rows if r.get("status") != "ok"})
@@ -567,19 +588,34 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _wait_for_own_lane(lanes: list[threading.Thread]) -> None:
+@dataclass
+class OwnLane:
+    """This process's lane in a ``--jobs N`` sweep: the thread of its current run, and the
+    results it finished, which the coordinator takes as it goes."""
+
+    thread: threading.Thread | None = None
+    results: queue.Queue = field(default_factory=queue.Queue)
+
+    def unclaimed(self) -> list[tuple[Run, dict]]:
+        """The results finished but not yet taken (after an interrupt)."""
+        out = []
+        while True:
+            try:
+                out.append(self.results.get_nowait())
+            except queue.Empty:
+                return out
+
+
+def _wait_for_own_lane(own: OwnLane) -> None:
     """A run in this process's lane cannot be stopped from outside, and leaving it running
     while the interpreter exits crashes it (native GL/MuJoCo code on a dying thread): wait for
     it, unless the user presses Ctrl-C again."""
-    alive = [t for t in lanes if t.is_alive()]
-    if not alive:
+    if own.thread is None or not own.thread.is_alive():
         return
-    print("regassist sweep: waiting for the run in this process to finish "
-          "(Ctrl-C again to stop at once; that run is not recorded either way)",
-          file=sys.stderr, flush=True)
+    print("regassist sweep: waiting for the run in this process to finish, to keep it "
+          "(Ctrl-C again to stop at once, without it)", file=sys.stderr, flush=True)
     try:
-        for t in alive:
-            t.join()
+        own.thread.join()
     except KeyboardInterrupt:
         sys.stderr.flush()
         os._exit(130)  # skip finalisation: the lane's native code would crash it
@@ -587,9 +623,9 @@ def _wait_for_own_lane(lanes: list[threading.Thread]) -> None:
 
 def _execute(todo: list[Run], out: Path, args: argparse.Namespace,
              pools: list[ProcessPoolExecutor] | None = None, n_workers: int = 0,
-             lanes: list[threading.Thread] | None = None):
+             own: OwnLane | None = None):
     """Yield (run, result) as runs finish: in this process (``--jobs 1``), from this process
-    and the local worker ``pools`` together, or from Ray."""
+    (its lane ``own``) and the local worker ``pools`` together, or from Ray."""
     if not todo:
         return
     if args.backend == "ray":
@@ -599,7 +635,7 @@ def _execute(todo: list[Run], out: Path, args: argparse.Namespace,
         for r in todo:
             yield r, run_one(r.argv, str(out / "runs" / r.run_id), str(out / PLANS_DIR))
         return
-    yield from _execute_local(todo, out, pools, n_workers, lanes)
+    yield from _execute_local(todo, out, pools, n_workers, own)
 
 
 WORKER_DIED = ("BrokenProcessPool: a worker process died in both attempts at this run "
@@ -615,7 +651,7 @@ WORKERS_DO_NOT_START = (
 
 
 def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
-                   n_workers: int, lanes: list[threading.Thread] | None = None):
+                   n_workers: int, own: OwnLane | None = None):
     """``--jobs N``: N − 1 spawned workers and this process (on a thread) each take the next
     run when they are free. This process needs no start-up of its own, so its lane begins
     while the workers are still importing (measured: ~2 s per spawned worker, a quarter of a
@@ -627,9 +663,9 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
     with it) and a fresh pool takes over; a run caught in two breaks is recorded as failed."""
     order = list(reversed(spread_seeds(todo, n_workers + 1)))  # pop() from the end
     retry: list[Run] = []  # runs of a broken pool: for a worker, never this process's lane
-    lanes = [] if lanes is None else lanes  # this process's lane thread, for the caller
+    own = OwnLane() if own is None else own  # this process's lane, seen by the caller
     futures: dict = {}
-    lane: queue.Queue = queue.Queue()
+    lane = own.results
     lane_busy = False
     breaks: dict[str, int] = {}  # run_id -> pools it was in flight in when they broke
 
@@ -665,7 +701,7 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
         if order and not lane_busy:
             thread = threading.Thread(target=run_here, args=(order.pop(),), daemon=True)
             thread.start()
-            lanes[:] = [thread]
+            own.thread = thread
             lane_busy = True
         return broken
 

@@ -99,6 +99,30 @@ def test_bad_grids_fail_before_any_run(argv, message, tmp_path, capsys):
     assert not sweep._EARLY and not multiprocessing.active_children()
 
 
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--obstacle-speeds", "0.2,5"], "--obstacle-speed 5 m/s is outside the allowed (0, 1]"),
+        (["--obstacle-speeds", "0.2", "--metric", "nope"],
+         "--metric 'nope' is not a metric of lab; allowed: los_distance_mean_m, "),
+        (["--obstacle-speeds", "-0.2,0.2"], "argument --obstacle-speeds: expected one argument "
+                                            "(a value that starts with '-' goes as "
+                                            "--obstacle-speeds=VALUE)"),
+        (["--obstacle-speeds=-0.2,0.2"], "-0.2 m/s must be a positive number"),
+    ],
+)
+def test_bad_lab_grids_fail_before_any_run(argv, message, tmp_path, capsys):
+    out = tmp_path / "sweep"
+    try:
+        code = main(["sweep", "lab", "--out", str(out), *argv])
+    except SystemExit as exc:  # argparse's own refusals
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
 def test_a_bad_open3d_thread_count_stops_the_sweep_before_any_run(tmp_path, capsys,
                                                                    monkeypatch):
     monkeypatch.setenv("REGASSIST_OPEN3D_THREADS", "-1")
@@ -168,7 +192,7 @@ def test_sweep_records_failures_resumes_and_runs_in_parallel(tmp_path, capsys, m
     # 5 m/s passes the parser but the obstacle refuses it at run time: a failed run.
     argv = ["sweep", "scene", "--out", str(out), "--seeds", "0,1", "--obstacle-speeds",
             "0.1,5", "--jobs", "2", "--json", *SCENE]
-    assert main(argv) == 0
+    assert main(argv) == 1  # some runs failed (their rows say why)
     assert calls == ["early:", 1, ":early"]  # one pool, started early and taken by the sweep
     summary = json.loads(capsys.readouterr().out)
     assert summary["runs_total"] == 4 and summary["runs_failed"] == 2
@@ -184,7 +208,7 @@ def test_sweep_records_failures_resumes_and_runs_in_parallel(tmp_path, capsys, m
         assert json.loads((run_dir / "summary.json").read_text())["sim_time_s"] == 0.2
     assert (out / "summary.txt").exists()
     # Resume: the finished runs are skipped, the failed ones retried (and fail again).
-    assert main(argv) == 0
+    assert main(argv) == 1
     again = json.loads(capsys.readouterr().out)
     assert again["runs_skipped"] == 2
     assert len(_rows(out / "results.csv")) == 4
@@ -575,7 +599,10 @@ def test_ctrl_c_does_not_wait_for_a_workers_long_run(tmp_path):
         proc.kill()
     assert proc.returncode == 130, err
     assert waited < 30.0, f"the sweep took {waited:.1f} s to stop"
-    assert "waiting for the run in this process to finish" in err
+    assert "waiting for the run in this process to finish, to keep it" in err
+    # this process's run finished and is kept (a resume skips it); the worker's is not
+    rows = _rows(out / "results.csv")
+    assert [(r["duration"], r["status"]) for r in rows] == [("10", "ok")]
     for pid in workers:
         assert not os.path.exists(f"/proc/{pid}") or \
             open(f"/proc/{pid}/stat").read().split()[2] == "Z"  # gone (or a zombie)
