@@ -363,10 +363,11 @@ def run(args: argparse.Namespace) -> dict:
     from perception.transforms import pose_error
     from scenarios.recording import BONE_REGISTERED, Recorder, default_blueprint
 
-    target = common.recording_target(args, NAME)
     out = Path(args.out)
     if out.suffix != ".json":
         raise common.UsageError(f"--out {out}: the file must end in .json")
+    common.check_output_path("--out", out)
+    target = common.recording_target(args, NAME)
     reg_cfg = RegistrationConfig(voxel_m=args.voxel_mm * 1e-3, seed=args.seed)
     scene, sim, truth, model = build_lab(args)
     rng = np.random.default_rng(args.seed)

@@ -89,21 +89,26 @@ def int_at_least(minimum: int):
     return parse
 
 
-def check_output_path(option: str, path: Path | str | None) -> None:
-    """Raise :class:`UsageError` naming ``option`` if a file cannot be written at ``path``: a
-    folder on its way is a file, or the nearest existing folder is not writable. Run before
-    anything starts, so a run is not lost for want of a place to write its output."""
+def check_output_path(option: str, path: Path | str | None, folder: bool = False) -> None:
+    """Raise :class:`UsageError` naming ``option`` if a file (``folder``: files in a folder)
+    cannot be written at ``path``: a folder on its way is a file, or the nearest existing
+    folder is not writable. Run before anything starts, so a run is not lost for want of a
+    place to write its output."""
     if path is None:
         return
-    path = Path(path)
-    if path.is_dir():
+    shown = path = Path(path)
+    if folder:
+        if path.exists() and not path.is_dir():
+            raise UsageError(f"{option} {path}: is a file, not a folder")
+        path = path / "_"  # a file in it
+    elif path.is_dir():
         raise UsageError(f"{option} {path}: is a folder; give a file path")
     for parent in path.parents:
         if parent.exists():
             if not parent.is_dir():
-                raise UsageError(f"{option} {path}: {parent} is a file, not a folder")
+                raise UsageError(f"{option} {shown}: {parent} is a file, not a folder")
             if not os.access(parent, os.W_OK | os.X_OK):
-                raise UsageError(f"{option} {path}: the folder {parent} is not writable")
+                raise UsageError(f"{option} {shown}: the folder {parent} is not writable")
             return
 
 

@@ -27,6 +27,7 @@ def run(args: argparse.Namespace) -> dict:
     out: Path = args.out
     if out.suffix != ".xml":
         raise common.UsageError(f"--out {out}: the file must end in .xml")
+    common.check_output_path("--out", out)
     scene = build_scene(common.scene_config(args, with_lwr4=not args.no_lwr4))
     out.parent.mkdir(parents=True, exist_ok=True)
     export_with_assets(scene.mjcf_root, str(out.parent), out.name)

@@ -335,6 +335,8 @@ def run(args: argparse.Namespace) -> dict:
     show = _showcase(config, args.record_case)
     if args.png.suffix.lower() != ".png":
         raise common.UsageError(f"--png {args.png}: the file must end in .png")
+    common.check_output_path("--csv", args.csv)
+    common.check_output_path("--png", args.png)
     target = common.recording_target(args, NAME)
     t0 = time.perf_counter()
     angle_views = [

@@ -196,6 +196,7 @@ def run(args: argparse.Namespace) -> dict:
     from sim.kinematics import ArmModel
     from sim.scene import BoneConfig, SceneConfig, build_scene
 
+    common.check_output_path("--csv", args.csv)  # before the recording makes its folder
     target = common.recording_target(args, NAME)
     decoys = args.trials // 5 if args.decoys is None else args.decoys
     csv_path = Path(args.csv) if args.csv else (

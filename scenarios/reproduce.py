@@ -84,6 +84,7 @@ def run(args: argparse.Namespace) -> dict:
     extra = [v for v in _speeds(args.extra_speeds, "--extra-speeds", allow_empty=True)
              if v not in speeds]
     out: Path = args.out
+    common.check_output_path("--out", out, folder=True)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     from scenarios.sweep import set_one_thread_per_lane

@@ -411,6 +411,9 @@ def run(args: argparse.Namespace) -> dict:
     runs = build_grid(args.target, _axes(args), fixed)
     check_metric(args.metric, validate_grid(runs), args.target)
     out: Path = args.out
+    from scenarios.common import check_output_path
+
+    check_output_path("--out", out, folder=True)
     out.mkdir(parents=True, exist_ok=True)
     table = ResultsTable(out / "results.csv", [o.lstrip("-") for o, _ in runs[0].params])
     done = table.finished_ids()

@@ -110,6 +110,38 @@ def test_bad_values_exit_2_with_one_line(argv, message, capsys, tmp_path, monkey
     assert err == f"regassist scene: error: {message}\n"
 
 
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["scene", "--save", "afile/s.rrd"], "--save afile/s.rrd: afile is a file, not a folder"),
+        (["paper-sim", "--csv", "afile/p.csv"], "--csv afile/p.csv: afile is a file, not a folder"),
+        (["paper-sim", "--png", "afile/p.png"], "--png afile/p.png: afile is a file, not a folder"),
+        (["register", "--csv", "afile/r.csv"], "--csv afile/r.csv: afile is a file, not a folder"),
+        (["calibrate", "--out", "afile/h.json"],
+         "--out afile/h.json: afile is a file, not a folder"),
+        (["export-scene", "--out", "afile/s.xml"],
+         "--out afile/s.xml: afile is a file, not a folder"),
+        (["export-scene", "--out", "adir.xml"], "--out adir.xml: is a folder; give a file path"),
+        (["reproduce", "--out", "afile"], "--out afile: is a file, not a folder"),
+        (["sweep", "scene", "--seeds", "0", "--out", "afile/sw"],
+         "--out afile/sw: afile is a file, not a folder"),
+        (["scene", "--save", "ro/s.rrd"], "--save ro/s.rrd: the folder ro is not writable"),
+    ],
+)
+def test_an_output_path_that_cannot_be_written_is_refused_first(argv, message, capsys, tmp_path,
+                                                                 monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("")
+    (tmp_path / "adir.xml").mkdir()
+    (tmp_path / "ro").mkdir()
+    real = os.access  # root may write anywhere: the read-only folder is simulated
+    monkeypatch.setattr(os, "access", lambda p, mode: Path(p).name != "ro" and real(p, mode))
+    code, out, err = _run(argv, capsys)
+    assert code == 2 and out == ""
+    assert err == f"regassist {argv[0]}: error: {message}\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir.xml", "afile", "ro"]
+
+
 def _write_stl_cube(path: Path, size: float) -> None:
     import numpy as np
 
