@@ -296,6 +296,10 @@ class ResultsTable:
         tmp.replace(self.path)
 
     def write_parquet(self) -> Path | None:
+        """``results.parquet`` beside the CSV, of the same rows (None without pyarrow, or
+        before the first row, as there is no CSV either)."""
+        if not self.rows:
+            return None
         try:
             import pyarrow as pa
             import pyarrow.parquet as pq

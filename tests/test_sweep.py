@@ -214,6 +214,16 @@ def test_sweep_records_failures_resumes_and_runs_in_parallel(tmp_path, capsys, m
     assert len(_rows(out / "results.csv")) == 4
 
 
+def test_parquet_holds_the_csv_rows_and_is_not_written_before_the_first(tmp_path):
+    pq = pytest.importorskip("pyarrow.parquet")
+    t = ResultsTable(tmp_path / "results.csv", ["seed"])
+    assert t.write_parquet() is None and not (tmp_path / "results.parquet").exists()
+    t.add([{"run_id": "a", "status": "ok", "error": "", "seed": "0", "rtf": 1.5},
+           {"run_id": "b", "status": "failed", "error": "boom", "seed": "1"}])
+    table = pq.read_table(t.write_parquet()).to_pylist()
+    assert [(r["run_id"], r["seed"], r["rtf"]) for r in table] == [("a", 0, 1.5), ("b", 1, None)]
+
+
 def test_results_table_replaces_retried_failures(tmp_path):
     t = ResultsTable(tmp_path / "r.csv", ["seed"])
     t.add([{"run_id": "a", "status": "failed", "error": "boom", "seed": "0"}])
