@@ -53,7 +53,7 @@ class OneLineParser(argparse.ArgumentParser):
     def error(self, message: str):  # noqa: D401
         missing = re.fullmatch(r"argument (--[\w-]+): expected one argument", message)
         if missing:  # argparse reads a value such as -0.2,0.2 as an option
-            message += f" (a value that starts with '-' goes as {missing.group(1)}=VALUE)"
+            message += f" (if the value starts with '-', write {missing.group(1)}=VALUE)"
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 

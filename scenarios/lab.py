@@ -62,6 +62,9 @@ METRICS = ("los_distance_mean_m", "los_distance_min_m", "los_tip_distance_mean_m
            "detection_latency_ms", "dropped_frames", "occlusion_pose_frames",
            "reacquire_after_occlusion_s", "arm_contacts", "joint_limit_violations",
            "sim_time_s", "real_time_factor")
+# The summary's own numbers, repeated on each planner's row of a sweep.
+SUMMARY_METRICS = ("obstacle_speed_mps", "crossing_height_m", "crossing_offset_m",
+                   "handeye_error_mm", "handeye_error_deg", "setup_and_run_wall_s")
 TRE_VERTICES = 2000
 
 
@@ -89,6 +92,13 @@ def validate(args: argparse.Namespace) -> None:
         outputs.append(("--handeye", args.handeye))
     for option, path in outputs:
         common.check_output_path(option, path)
+    if args.figure is not None:
+        from matplotlib.backend_bases import FigureCanvasBase
+
+        kinds = sorted(FigureCanvasBase.get_supported_filetypes())
+        if Path(args.figure).suffix.lstrip(".").lower() not in kinds:
+            raise common.UsageError(f"--figure {args.figure}: the file must end in one of "
+                                    f"{', '.join('.' + k for k in kinds)}")
     if args.series is not None and Path(args.series).suffix != ".npz":
         raise common.UsageError(f"--series {args.series}: the file must end in .npz")
 
@@ -661,6 +671,11 @@ def run(args: argparse.Namespace) -> dict:
 
     validate(args)
     target = common.recording_target(args, NAME)
+    figure = args.figure or (Path(target["save_path"]).with_suffix(".png")
+                             if target["save_path"] else common.DEFAULT_OUT_DIR / "lab.png")
+    series_path = args.series or figure.with_suffix(".npz")
+    for option, path in (("--figure", figure), ("--series", series_path)):  # the defaults too
+        common.check_output_path(option, path)
     t_setup = time.perf_counter()
     X, handeye_info = handeye_estimate(args)
     runs_out = []
@@ -668,9 +683,18 @@ def run(args: argparse.Namespace) -> dict:
     # The 3D world and the depth of one planner's run are recorded (runs share the timeline,
     # so two arms' worth of poses would overwrite each other); every planner's metrics are.
     shown = next((p for p in args.planners if p != "static"), args.planners[0])
-    with R.Recorder("regassist_lab", **target) as rec:
-        for planner in args.planners:
-            run_ = PlannerRun(args, planner, X)
+    # The first run is set up before the recording opens: it refuses a line the LWR4+ cannot
+    # follow (every planner's run has the same line), and a refusal must not overwrite an
+    # earlier recording at --save.
+    first = PlannerRun(args, args.planners[0], X)
+    try:
+        recorder = R.Recorder("regassist_lab", **target)
+    except BaseException:
+        first.sim.close()
+        raise
+    with recorder as rec:
+        for i, planner in enumerate(args.planners):
+            run_ = first if i == 0 else PlannerRun(args, planner, X)
             prefix = f"{planner}/"
             if planner == shown:
                 tw = run_.truth.target_world_m
@@ -688,12 +712,9 @@ def run(args: argparse.Namespace) -> dict:
                 run_.sim.close()
             runs_out.append(run_.summary(wall))
             series[planner] = run_.series
-    figure = args.figure or (Path(target["save_path"]).with_suffix(".png")
-                             if target["save_path"] else common.DEFAULT_OUT_DIR / "lab.png")
     from scenarios.figures_lab import plot_figure5
 
     plot_figure5(series, args.obstacle_speed, figure)
-    series_path = args.series or figure.with_suffix(".npz")
     save_series(series, series_path)
     return {
         "scenario": NAME,

@@ -165,13 +165,21 @@ def validate_grid(runs: list[Run]):
     return module
 
 
+SWEEP_METRICS = ("run_wall_time_s",)
+"""Numbers of a results row that the sweep itself adds (besides the scenario's)."""
+
+
 def check_metric(metric: str | None, module, scenario: str) -> None:
-    """Refuse a ``--metric`` the scenario does not report (its ``METRICS``, where it lists
-    them), before any run starts."""
+    """Refuse a ``--metric`` the scenario does not report, before any run starts: where it
+    lists them, its ``METRICS`` (per run) and ``SUMMARY_METRICS`` (its summary's), and the
+    sweep's own :data:`SWEEP_METRICS`."""
     metrics = getattr(module, "METRICS", None)
-    if metric is not None and metrics is not None and metric not in metrics:
-        raise ValueError(f"--metric {metric!r} is not a metric of {scenario}; allowed: "
-                         f"{', '.join(metrics)}")
+    if metric is None or metrics is None:
+        return
+    allowed = (*metrics, *getattr(module, "SUMMARY_METRICS", ()), *SWEEP_METRICS)
+    if metric not in allowed:
+        raise ValueError(f"--metric {metric!r} is not a number of {scenario}'s results; "
+                         f"allowed: {', '.join(allowed)}")
 
 
 def _prepare(todo: list[Run]) -> None:
@@ -470,13 +478,16 @@ def run(args: argparse.Namespace) -> dict:
             for pool in pools:
                 _terminate(pool)
             _wait_for_own_lane(own)
-            for r, result in own.unclaimed():  # it finished after all: kept, not run again
-                if result["error"] != "KeyboardInterrupt":
+            recorded = {row["run_id"] for row in table.rows}
+            for r, result in own.unclaimed():  # finished here: kept, not run again
+                if r.run_id not in recorded and result["error"] != "KeyboardInterrupt":
                     record(r, result)
         progress.close()
     try:
         parquet = table.write_parquet()
-        failed = sorted({r["run_id"] for r in table.rows if r.get("status") != "ok"})
+        ids = {r.run_id for r in runs}  # results.csv may hold rows of an older grid
+        failed = sorted({r["run_id"] for r in table.rows
+                         if r.get("status") != "ok" and r["run_id"] in ids})
         figure = None
         if not interrupted:
             from scenarios import sweep_report
@@ -602,15 +613,24 @@ class OwnLane:
 
     thread: threading.Thread | None = None
     results: queue.Queue = field(default_factory=queue.Queue)
+    taken: list = field(default_factory=list)  # taken from the queue, maybe not yet recorded
+
+    def take(self, timeout_s: float) -> tuple[Run, dict]:
+        """The next finished result (``queue.Empty`` after ``timeout_s``); it stays in
+        :attr:`taken` for :meth:`unclaimed` until the sweep has recorded it."""
+        item = self.results.get(timeout=timeout_s) if timeout_s > 0 else \
+            self.results.get_nowait()
+        self.taken.append(item)
+        return item
 
     def unclaimed(self) -> list[tuple[Run, dict]]:
-        """The results finished but not yet taken (after an interrupt)."""
-        out = []
+        """Every result finished here (after an interrupt: those the sweep may not have
+        recorded, which it tells by their run ids)."""
         while True:
             try:
-                out.append(self.results.get_nowait())
+                self.take(0.0)
             except queue.Empty:
-                return out
+                return list(self.taken)
 
 
 def _wait_for_own_lane(own: OwnLane) -> None:
@@ -739,7 +759,7 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
                 else:
                     pools.append(_start_workers(n_workers))
             try:
-                finished.append(lane.get(timeout=0.0 if futures or finished else 0.1))
+                finished.append(own.take(0.0 if futures or finished else 0.1))
                 lane_busy = False
             except queue.Empty:
                 pass

@@ -60,8 +60,9 @@ def invalid_backend_error() -> str | None:
     """The one-line error for a ``MUJOCO_GL`` that MuJoCo would refuse (None if it is fine)."""
     if _invalid_choice is None:
         return None
-    return (f"MUJOCO_GL={_invalid_choice!r} is not a MuJoCo rendering backend; allowed: "
-            f"{', '.join(valid_backends())} or disabled (or leave it unset to pick one)")
+    return (f"MUJOCO_GL={_invalid_choice!r} is not a rendering backend both MuJoCo and "
+            f"dm_control accept; allowed: {', '.join(valid_backends())} or disabled (or leave "
+            "it unset to pick one)")
 
 
 def select_backend() -> str:

@@ -182,9 +182,9 @@ def test_a_bad_mujoco_gl_exits_3_with_one_line(value, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "scenarios", "--help"], capture_output=True,
                           text=True, cwd=tmp_path, env=env, timeout=120)
     assert proc.returncode == 3 and proc.stdout == ""
-    assert proc.stderr == (f"regassist: error: MUJOCO_GL={value!r} is not a MuJoCo rendering "
-                           "backend; allowed: egl, osmesa, glfw or disabled (or leave it unset "
-                           "to pick one)\n")
+    assert proc.stderr == (f"regassist: error: MUJOCO_GL={value!r} is not a rendering backend "
+                           "both MuJoCo and dm_control accept; allowed: egl, osmesa, glfw or "
+                           "disabled (or leave it unset to pick one)\n")
 
 
 @pytest.mark.slow

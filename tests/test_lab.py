@@ -111,6 +111,28 @@ def test_lab_bad_values_stop_before_the_calibration(argv, message, capsys, tmp_p
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]  # nothing ran, nothing made
 
 
+def test_lab_checks_its_default_outputs_and_the_figure_type_first(capsys, tmp_path,
+                                                                  monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "out").write_text("")  # where the recording, figure and series go by default
+    code = main(["lab", "--handeye", "he.json"])
+    assert code == 2
+    assert capsys.readouterr().err == ("regassist lab: error: --save out/lab.rrd: out is a file, "
+                                       "not a folder\n")
+    code = main(["lab", "--handeye", "he.json", "--save", "a.rrd", "--figure", "out/f.png"])
+    assert code == 2
+    assert capsys.readouterr().err == ("regassist lab: error: --figure out/f.png: out is a "
+                                       "file, not a folder\n")
+    code = main(["lab", "--handeye", "he.json", "--save", "a.rrd", "--series", "out/s.npz"])
+    assert code == 2
+    assert capsys.readouterr().err.endswith("--series out/s.npz: out is a file, not a folder\n")
+    code = main(["lab", "--handeye", "he.json", "--figure", "f.txt"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("regassist lab: error: --figure f.txt: the file must end "
+                                        "in one of ") and ".pdf" in err and ".png" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
 def test_lab_seed_and_max_points_name_their_option(capsys):
     for argv, message in ((["--seed", "-1"], "argument --seed: -1 must be an integer >= 0"),
                           (["--max-points", "0"],
@@ -124,6 +146,7 @@ def test_lab_seed_and_max_points_name_their_option(capsys):
 @pytest.mark.slow
 def test_a_line_out_of_the_lwr4_reach_is_refused_before_the_run(tmp_path, capsys):
     rrd = tmp_path / "far.rrd"
+    rrd.write_bytes(b"an earlier recording")  # not overwritten by a run that is refused
     code = main(["lab", "--resolution", "320x240", "--planners", "static", "--handeye",
                  str(tmp_path / "he.json"), "--calibration-poses", "6", "--crossing-offset-m",
                  "0.5", "--save", str(rrd), "--plan-cache", str(tmp_path / "plans")])
@@ -135,6 +158,7 @@ def test_a_line_out_of_the_lwr4_reach_is_refused_before_the_run(tmp_path, capsys
     assert err.endswith(" mm (allowed: 5 mm): the line is out of its reach\n")
     assert len(err.splitlines()) == 1
     assert (tmp_path / "he.json").exists()  # the calibration before it is kept for the next run
+    assert rrd.read_bytes() == b"an earlier recording"
 
 
 @pytest.mark.slow

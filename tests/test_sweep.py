@@ -104,9 +104,9 @@ def test_bad_grids_fail_before_any_run(argv, message, tmp_path, capsys):
     [
         (["--obstacle-speeds", "0.2,5"], "--obstacle-speed 5 m/s is outside the allowed (0, 1]"),
         (["--obstacle-speeds", "0.2", "--metric", "nope"],
-         "--metric 'nope' is not a metric of lab; allowed: los_distance_mean_m, "),
+         "--metric 'nope' is not a number of lab's results; allowed: los_distance_mean_m, "),
         (["--obstacle-speeds", "-0.2,0.2"], "argument --obstacle-speeds: expected one argument "
-                                            "(a value that starts with '-' goes as "
+                                            "(if the value starts with '-', write "
                                             "--obstacle-speeds=VALUE)"),
         (["--obstacle-speeds=-0.2,0.2"], "-0.2 m/s must be a positive number"),
     ],
@@ -212,6 +212,21 @@ def test_sweep_records_failures_resumes_and_runs_in_parallel(tmp_path, capsys, m
     again = json.loads(capsys.readouterr().out)
     assert again["runs_skipped"] == 2
     assert len(_rows(out / "results.csv")) == 4
+    # A smaller grid in the same folder: its runs are all finished; the older grid's failed
+    # rows stay in results.csv but do not fail this sweep.
+    assert main([a if a != "0.1,5" else "0.1" for a in argv]) == 0
+    third = json.loads(capsys.readouterr().out)
+    assert (third["runs_total"], third["runs_skipped"], third["runs_failed"]) == (2, 2, 0)
+
+
+def test_metric_may_be_a_summary_number_or_the_sweeps_own():
+    from scenarios import lab, sweep
+
+    for metric in ("angle_min_deg", "handeye_error_mm", "run_wall_time_s", None):
+        sweep.check_metric(metric, lab, "lab")
+    with pytest.raises(ValueError, match="^--metric 'obstacle_speed' is not a number of lab's "
+                                         "results; allowed: los_distance_mean_m, "):
+        sweep.check_metric("obstacle_speed", lab, "lab")
 
 
 def test_parquet_holds_the_csv_rows_and_is_not_written_before_the_first(tmp_path):
@@ -610,7 +625,7 @@ def test_ctrl_c_does_not_wait_for_a_workers_long_run(tmp_path):
     assert proc.returncode == 130, err
     assert waited < 30.0, f"the sweep took {waited:.1f} s to stop"
     assert "waiting for the run in this process to finish, to keep it" in err
-    # this process's run finished and is kept (a resume skips it); the worker's is not
+    # that run finished and is kept (a resume skips it); the worker's is not
     rows = _rows(out / "results.csv")
     assert [(r["duration"], r["status"]) for r in rows] == [("10", "ok")]
     for pid in workers:
