@@ -695,18 +695,18 @@ def run(args: argparse.Namespace) -> dict:
     with recorder as rec:
         for i, planner in enumerate(args.planners):
             run_ = first if i == 0 else PlannerRun(args, planner, X)
-            prefix = f"{planner}/"
-            if planner == shown:
-                tw = run_.truth.target_world_m
-                rec.send_blueprint(R.grouped_plots_blueprint(
-                    {m: [f"{p}/{n}" for p in args.planners for n in (m, *PLOTS_WITH.get(m, ()))]
-                     for m in PLOTS},
-                    eye_position_m=tw + [-1.0, -1.4, 0.9], look_target_m=tw + [-0.3, 0, 0.3]))
-                run_.log_static(rec)
-                rec.log_text("world/info", f"3D view: planner '{shown}', obstacle "
-                             f"{args.obstacle_speed:g} m/s; plots: {', '.join(args.planners)}",
-                             static=True)
-            try:
+            try:  # its simulation is closed however the run ends
+                prefix = f"{planner}/"
+                if planner == shown:
+                    tw = run_.truth.target_world_m
+                    rec.send_blueprint(R.grouped_plots_blueprint(
+                        {m: [f"{p}/{n}" for p in args.planners for n in (m, *PLOTS_WITH.get(m, ()))]
+                         for m in PLOTS},
+                        eye_position_m=tw + [-1.0, -1.4, 0.9], look_target_m=tw + [-0.3, 0, 0.3]))
+                    run_.log_static(rec)
+                    rec.log_text("world/info", f"3D view: planner '{shown}', obstacle "
+                                 f"{args.obstacle_speed:g} m/s; plots: {', '.join(args.planners)}",
+                                 static=True)
                 wall = run_.run(rec, prefix, world=planner == shown)
             finally:
                 run_.sim.close()
