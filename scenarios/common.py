@@ -211,7 +211,7 @@ def recording_target(args: argparse.Namespace, scenario: str) -> dict:
     if save is not None:
         if save.suffix != ".rrd":
             raise UsageError(f"--save {save}: the file must end in .rrd")
-        check_output_path("--save", save)
+        check_output_path("--save" if args.save else "the default --save", save)
         save.parent.mkdir(parents=True, exist_ok=True)
     return {"save_path": save, "spawn": args.spawn, "connect": connect}
 

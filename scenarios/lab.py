@@ -63,8 +63,9 @@ METRICS = ("los_distance_mean_m", "los_distance_min_m", "los_tip_distance_mean_m
            "reacquire_after_occlusion_s", "arm_contacts", "joint_limit_violations",
            "sim_time_s", "real_time_factor")
 # The summary's own numbers, repeated on each planner's row of a sweep.
+# (Not the hand-eye error: a sweep calibrates once, before its runs, which then load it.)
 SUMMARY_METRICS = ("obstacle_speed_mps", "crossing_height_m", "crossing_offset_m",
-                   "handeye_error_mm", "handeye_error_deg", "setup_and_run_wall_s")
+                   "setup_and_run_wall_s")
 TRE_VERTICES = 2000
 
 
@@ -674,8 +675,9 @@ def run(args: argparse.Namespace) -> dict:
     figure = args.figure or (Path(target["save_path"]).with_suffix(".png")
                              if target["save_path"] else common.DEFAULT_OUT_DIR / "lab.png")
     series_path = args.series or figure.with_suffix(".npz")
-    for option, path in (("--figure", figure), ("--series", series_path)):  # the defaults too
-        common.check_output_path(option, path)
+    for option, given, path in (("--figure", args.figure, figure),
+                                ("--series", args.series, series_path)):  # the defaults too
+        common.check_output_path(option if given else f"the default {option}", path)
     t_setup = time.perf_counter()
     X, handeye_info = handeye_estimate(args)
     runs_out = []

@@ -204,7 +204,7 @@ def run(args: argparse.Namespace) -> dict:
         else common.DEFAULT_OUT_DIR / f"{NAME}.csv")
     if csv_path.suffix != ".csv":
         raise common.UsageError(f"--csv {csv_path}: the file must end in .csv")
-    common.check_output_path("--csv", csv_path)  # the default beside the recording too
+    common.check_output_path("--csv" if args.csv else "the default --csv", csv_path)
     reg_cfg = RegistrationConfig(voxel_m=args.voxel_mm * 1e-3, method=args.method,
                                  icp=args.icp, seed=args.seed)
     rng = np.random.default_rng(args.seed)

@@ -450,6 +450,7 @@ def run(args: argparse.Namespace) -> dict:
     interrupted = completed = False
     closer = None
     own = OwnLane()  # this process's own lane (with --jobs >= 2)
+    recorded_now: set[str] = set()  # run ids written by this sweep (not an older grid's rows)
 
     def record(r: Run, result: dict) -> None:
         params = {o.lstrip("-"): v for o, v in r.params}
@@ -459,6 +460,7 @@ def run(args: argparse.Namespace) -> dict:
                 "run_started_unix_s": _rounded(result.get("started_unix_s")), **params}
         rows = [{**base, **row} for row in _flatten(result["summary"])] or [base]
         table.add(rows)
+        recorded_now.add(r.run_id)
         progress.update(result["status"] != "ok")
 
     try:
@@ -478,10 +480,10 @@ def run(args: argparse.Namespace) -> dict:
             for pool in pools:
                 _terminate(pool)
             _wait_for_own_lane(own)
-            recorded = {row["run_id"] for row in table.rows}
-            for r, result in own.unclaimed():  # finished here: kept, not run again
-                if r.run_id not in recorded and result["error"] != "KeyboardInterrupt":
-                    record(r, result)
+            if interrupted:  # (after another error, writing again could hide it)
+                for r, result in own.unclaimed():  # finished, not yet written: kept
+                    if r.run_id not in recorded_now and result["error"] != "KeyboardInterrupt":
+                        record(r, result)
         progress.close()
     try:
         parquet = table.write_parquet()
@@ -613,7 +615,8 @@ class OwnLane:
 
     thread: threading.Thread | None = None
     results: queue.Queue = field(default_factory=queue.Queue)
-    taken: list = field(default_factory=list)  # taken from the queue, maybe not yet recorded
+    # every result handed to the sweep (this lane's and the workers'), maybe not yet recorded
+    taken: list = field(default_factory=list)
 
     def take(self, timeout_s: float) -> tuple[Run, dict]:
         """The next finished result (``queue.Empty`` after ``timeout_s``); it stays in
@@ -624,8 +627,8 @@ class OwnLane:
         return item
 
     def unclaimed(self) -> list[tuple[Run, dict]]:
-        """Every result finished here (after an interrupt: those the sweep may not have
-        recorded, which it tells by their run ids)."""
+        """Every result finished, in this lane or a worker (after an interrupt: those the
+        sweep may not have recorded, which it tells by their run ids)."""
         while True:
             try:
                 self.take(0.0)
@@ -727,8 +730,8 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
                 break
         if order and not lane_busy:
             thread = threading.Thread(target=run_here, args=(order.pop(),), daemon=True)
+            own.thread = thread  # first: a Ctrl-C right after start() must find it to wait
             thread.start()
-            own.thread = thread
             lane_busy = True
         return broken
 
@@ -749,6 +752,7 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
                         result = requeue_or_fail(r)
                     if result is not None:
                         finished.append((r, result))
+                        own.taken.append((r, result))  # kept for an interrupt until written
             if broken and not futures:  # every run of the broken pool is back: replace it
                 pools[-1].shutdown(wait=False, cancel_futures=True)
                 fresh_breaks += 1

@@ -117,8 +117,12 @@ def test_lab_checks_its_default_outputs_and_the_figure_type_first(capsys, tmp_pa
     (tmp_path / "out").write_text("")  # where the recording, figure and series go by default
     code = main(["lab", "--handeye", "he.json"])
     assert code == 2
-    assert capsys.readouterr().err == ("regassist lab: error: --save out/lab.rrd: out is a file, "
-                                       "not a folder\n")
+    assert capsys.readouterr().err == ("regassist lab: error: the default --save out/lab.rrd: "
+                                       "out is a file, not a folder\n")
+    code = main(["lab", "--handeye", "he.json", "--spawn"])  # refused before any viewer starts
+    assert code == 2
+    assert capsys.readouterr().err == ("regassist lab: error: the default --figure out/lab.png: "
+                                       "out is a file, not a folder\n")
     code = main(["lab", "--handeye", "he.json", "--save", "a.rrd", "--figure", "out/f.png"])
     assert code == 2
     assert capsys.readouterr().err == ("regassist lab: error: --figure out/f.png: out is a "

@@ -222,11 +222,12 @@ def test_sweep_records_failures_resumes_and_runs_in_parallel(tmp_path, capsys, m
 def test_metric_may_be_a_summary_number_or_the_sweeps_own():
     from scenarios import lab, sweep
 
-    for metric in ("angle_min_deg", "handeye_error_mm", "run_wall_time_s", None):
+    for metric in ("angle_min_deg", "setup_and_run_wall_s", "run_wall_time_s", None):
         sweep.check_metric(metric, lab, "lab")
-    with pytest.raises(ValueError, match="^--metric 'obstacle_speed' is not a number of lab's "
-                                         "results; allowed: los_distance_mean_m, "):
-        sweep.check_metric("obstacle_speed", lab, "lab")
+    for metric in ("obstacle_speed", "handeye_error_mm"):  # the latter: not in a sweep's runs
+        with pytest.raises(ValueError, match=f"^--metric '{metric}' is not a number of lab's "
+                                             "results; allowed: los_distance_mean_m, "):
+            sweep.check_metric(metric, lab, "lab")
 
 
 def test_parquet_holds_the_csv_rows_and_is_not_written_before_the_first(tmp_path):
@@ -613,6 +614,13 @@ def test_ctrl_c_does_not_wait_for_a_workers_long_run(tmp_path):
     # test failed on the slowest day (9.3 s) while the code did what it should.
     argv = [sys.executable, "-m", "scenarios", "sweep", "scene", "--out", str(out), "--grid",
             "duration=600,10", "--jobs", "2", "--json", "--", "--resolution", "320x240"]
+    # A resume: both runs failed in an earlier sweep, whose rows must not hide the new result.
+    out.mkdir()
+    ResultsTable(out / "results.csv", ["duration"]).add(
+        [{"run_id": r.run_id, "status": "failed", "error": "an earlier failure",
+          "duration": r.params[0][1]}
+         for r in build_grid("scene", [("--duration", ["600", "10"])], ["--resolution",
+                                                                         "320x240"])])
     proc, workers = _start_with_both_lanes_busy(argv, out, tmp_path)
     try:
         time.sleep(1.0)  # both runs well under way
@@ -627,7 +635,7 @@ def test_ctrl_c_does_not_wait_for_a_workers_long_run(tmp_path):
     assert "waiting for the run in this process to finish, to keep it" in err
     # that run finished and is kept (a resume skips it); the worker's is not
     rows = _rows(out / "results.csv")
-    assert [(r["duration"], r["status"]) for r in rows] == [("10", "ok")]
+    assert [(r["duration"], r["status"]) for r in rows] == [("600", "failed"), ("10", "ok")]
     for pid in workers:
         assert not os.path.exists(f"/proc/{pid}") or \
             open(f"/proc/{pid}/stat").read().split()[2] == "Z"  # gone (or a zombie)
