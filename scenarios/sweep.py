@@ -448,6 +448,7 @@ def run(args: argparse.Namespace) -> dict:
     progress = Progress(len(runs), len(runs) - len(todo))
     t0 = time.perf_counter()
     interrupted = completed = False
+    failure: BaseException | None = None  # an error other than Ctrl-C, on its way out
     closer = None
     own = OwnLane()  # this process's own lane (with --jobs >= 2)
     recorded_now: set[str] = set()  # run ids written by this sweep (not an older grid's rows)
@@ -470,6 +471,9 @@ def run(args: argparse.Namespace) -> dict:
         completed = True
     except KeyboardInterrupt:
         interrupted = True
+    except BaseException as err:
+        failure = err
+        raise
     finally:
         if completed and pools:
             # The workers' exit (0.3-0.5 s each: GL, Open3D and interpreter teardown) runs on a
@@ -479,7 +483,7 @@ def run(args: argparse.Namespace) -> dict:
         else:  # interrupted or failed: a worker's run in flight must not hold up the exit
             for pool in pools:
                 _terminate(pool)
-            _wait_for_own_lane(own)
+            _wait_for_own_lane(own, failure)
             if interrupted:  # (after another error, writing again could hide it)
                 for r, result in own.unclaimed():  # finished, not yet written: kept
                     if r.run_id not in recorded_now and result["error"] != "KeyboardInterrupt":
@@ -615,38 +619,40 @@ class OwnLane:
 
     thread: threading.Thread | None = None
     results: queue.Queue = field(default_factory=queue.Queue)
-    # every result handed to the sweep (this lane's and the workers'), maybe not yet recorded
+    # every result finished (this lane's and the workers'), noted before it is handed on
     taken: list = field(default_factory=list)
 
-    def take(self, timeout_s: float) -> tuple[Run, dict]:
-        """The next finished result (``queue.Empty`` after ``timeout_s``); it stays in
-        :attr:`taken` for :meth:`unclaimed` until the sweep has recorded it."""
-        item = self.results.get(timeout=timeout_s) if timeout_s > 0 else \
-            self.results.get_nowait()
+    def finish(self, item: tuple[Run, dict]) -> None:
+        """This lane's run finished (called on its thread): noted, then handed on."""
         self.taken.append(item)
-        return item
+        self.results.put(item)
+
+    def take(self, timeout_s: float) -> tuple[Run, dict]:
+        """This lane's next finished result (``queue.Empty`` after ``timeout_s``)."""
+        return self.results.get(timeout=timeout_s) if timeout_s > 0 else \
+            self.results.get_nowait()
 
     def unclaimed(self) -> list[tuple[Run, dict]]:
         """Every result finished, in this lane or a worker (after an interrupt: those the
         sweep may not have recorded, which it tells by their run ids)."""
-        while True:
-            try:
-                self.take(0.0)
-            except queue.Empty:
-                return list(self.taken)
+        return list(self.taken)
 
 
-def _wait_for_own_lane(own: OwnLane) -> None:
+def _wait_for_own_lane(own: OwnLane, failure: BaseException | None = None) -> None:
     """A run in this process's lane cannot be stopped from outside, and leaving it running
     while the interpreter exits crashes it (native GL/MuJoCo code on a dying thread): wait for
-    it, unless the user presses Ctrl-C again."""
+    it, unless the user presses Ctrl-C again. After an error other than Ctrl-C (``failure``)
+    the run is not kept, and a second Ctrl-C still shows that error."""
     if own.thread is None or not own.thread.is_alive():
         return
-    print("regassist sweep: waiting for the run in this process to finish, to keep it "
+    why = "to keep it" if failure is None else "before stopping on the error"
+    print(f"regassist sweep: waiting for the run in this process to finish, {why} "
           "(Ctrl-C again to stop at once, without it)", file=sys.stderr, flush=True)
     try:
         own.thread.join()
     except KeyboardInterrupt:
+        if failure is not None:
+            traceback.print_exception(failure)
         sys.stderr.flush()
         os._exit(130)  # skip finalisation: the lane's native code would crash it
 
@@ -695,7 +701,6 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
     retry: list[Run] = []  # runs of a broken pool: for a worker, never this process's lane
     own = OwnLane() if own is None else own  # this process's lane, seen by the caller
     futures: dict = {}
-    lane = own.results
     lane_busy = False
     breaks: dict[str, int] = {}  # run_id -> pools it was in flight in when they broke
 
@@ -704,7 +709,7 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
             result = run_one(r.argv, str(out / "runs" / r.run_id), str(out / PLANS_DIR))
         except BaseException as err:  # noqa: BLE001 - run_one catches all but KeyboardInterrupt
             result = _failed(type(err).__name__, os.getpid())
-        lane.put((r, result))  # always: the coordinator waits for this lane
+        own.finish((r, result))  # always: the coordinator waits for this lane
 
     def requeue_or_fail(r: Run):
         breaks[r.run_id] = breaks.get(r.run_id, 0) + 1
@@ -743,7 +748,7 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
             if futures:
                 done, _ = wait(futures, timeout=0.1, return_when=FIRST_COMPLETED)
                 for fut in done:
-                    r = futures.pop(fut)
+                    r = futures[fut]  # popped once its result is noted
                     try:
                         result = fut.result()
                         fresh_breaks = 0
@@ -751,8 +756,9 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
                         broken = True
                         result = requeue_or_fail(r)
                     if result is not None:
-                        finished.append((r, result))
                         own.taken.append((r, result))  # kept for an interrupt until written
+                        finished.append((r, result))
+                    del futures[fut]
             if broken and not futures:  # every run of the broken pool is back: replace it
                 pools[-1].shutdown(wait=False, cancel_futures=True)
                 fresh_breaks += 1

@@ -230,6 +230,27 @@ def test_metric_may_be_a_summary_number_or_the_sweeps_own():
             sweep.check_metric(metric, lab, "lab")
 
 
+@pytest.mark.slow
+def test_a_result_handed_over_but_not_yet_written_at_ctrl_c_is_kept(tmp_path, capsys,
+                                                                     monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    real_add, calls = ResultsTable.add, []
+
+    def add(self, rows):  # Ctrl-C lands while the first finished run's row is being written
+        calls.append(rows[0]["run_id"])
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+        real_add(self, rows)
+
+    monkeypatch.setattr(ResultsTable, "add", add)
+    out = tmp_path / "sweep"
+    assert main(["sweep", "scene", "--out", str(out), "--seeds", "0,1,2", "--jobs", "2",
+                 *SCENE]) == 130
+    rows = _rows(out / "results.csv")
+    assert calls[0] in {r["run_id"] for r in rows}  # written after all, so a resume skips it
+    assert all(r["status"] == "ok" for r in rows)
+
+
 def test_parquet_holds_the_csv_rows_and_is_not_written_before_the_first(tmp_path):
     pq = pytest.importorskip("pyarrow.parquet")
     t = ResultsTable(tmp_path / "results.csv", ["seed"])
