@@ -676,8 +676,9 @@ def run(args: argparse.Namespace) -> dict:
                              if target["save_path"] else common.DEFAULT_OUT_DIR / "lab.png")
     series_path = args.series or figure.with_suffix(".npz")
     for option, given, path in (("--figure", args.figure, figure),
-                                ("--series", args.series, series_path)):  # the defaults too
-        common.check_output_path(option if given else f"the default {option}", path)
+                                ("--series", args.series, series_path)):
+        if given is None:  # validate() checked the ones given
+            common.check_output_path(f"the default {option}", path)
     t_setup = time.perf_counter()
     X, handeye_info = handeye_estimate(args)
     runs_out = []

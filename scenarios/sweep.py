@@ -485,7 +485,7 @@ def run(args: argparse.Namespace) -> dict:
                 _terminate(pool)
             _wait_for_own_lane(own, failure)
             if interrupted:  # (after another error, writing again could hide it)
-                for r, result in own.unclaimed():  # finished, not yet written: kept
+                for r, result in own.finished:  # the ones not yet written are kept
                     if r.run_id not in recorded_now and result["error"] != "KeyboardInterrupt":
                         record(r, result)
         progress.close()
@@ -619,23 +619,19 @@ class OwnLane:
 
     thread: threading.Thread | None = None
     results: queue.Queue = field(default_factory=queue.Queue)
-    # every result finished (this lane's and the workers'), noted before it is handed on
-    taken: list = field(default_factory=list)
+    # every result finished (this lane's and the workers'), noted before it is handed on: what
+    # the sweep may not have written yet when Ctrl-C comes (it tells them by their run ids)
+    finished: list = field(default_factory=list)
 
     def finish(self, item: tuple[Run, dict]) -> None:
         """This lane's run finished (called on its thread): noted, then handed on."""
-        self.taken.append(item)
+        self.finished.append(item)
         self.results.put(item)
 
     def take(self, timeout_s: float) -> tuple[Run, dict]:
         """This lane's next finished result (``queue.Empty`` after ``timeout_s``)."""
         return self.results.get(timeout=timeout_s) if timeout_s > 0 else \
             self.results.get_nowait()
-
-    def unclaimed(self) -> list[tuple[Run, dict]]:
-        """Every result finished, in this lane or a worker (after an interrupt: those the
-        sweep may not have recorded, which it tells by their run ids)."""
-        return list(self.taken)
 
 
 def _wait_for_own_lane(own: OwnLane, failure: BaseException | None = None) -> None:
@@ -756,7 +752,7 @@ def _execute_local(todo: list[Run], out: Path, pools: list[ProcessPoolExecutor],
                         broken = True
                         result = requeue_or_fail(r)
                     if result is not None:
-                        own.taken.append((r, result))  # kept for an interrupt until written
+                        own.finished.append((r, result))  # noted before it is handed on
                         finished.append((r, result))
                     del futures[fut]
             if broken and not futures:  # every run of the broken pool is back: replace it

@@ -137,18 +137,18 @@ class FrustumCuller:
         """(4, 3) outward unit normals of the side planes (right, left, top, bottom) in the
         camera frame C (optical axis -z, y up) of the whole frustum or of ``window``'s part.
 
-        Column c of the image spans x / -z in [-tx + c px, -tx + (c + 1) px] with px =
-        2 tx / width, and row r (0 at the top) y / -z in [ty - (r + 1) py, ty - r py]; a point
-        p is outside a plane when n . p > 0 (by more than r, a sphere of radius r)."""
+        The window's part is :func:`sub_frustum`'s, on the plane z = -1 (x / -z and y / -z
+        in [-tx, tx] and [-ty, ty]); a point p is outside a plane when n . p > 0 (by more than
+        r, a sphere of radius r)."""
         tx, ty = self._tx, self._ty
         if window is None:
             u0, u1, v0, v1 = -tx, tx, -ty, ty
         else:
             r0, r1, c0, c1 = window
             m = self.WINDOW_MARGIN_PX
-            px, py = 2.0 * tx / self.width, 2.0 * ty / self.height
-            u0, u1 = -tx + (c0 - m) * px, -tx + (c1 + m) * px
-            v0, v1 = ty - (r1 + m) * py, ty - (r0 - m) * py
+            centre, half, v0, v1 = sub_frustum(0.0, tx, -ty, ty, self.width, self.height,
+                                               (r0 - m, r1 + m, c0 - m, c1 + m))
+            u0, u1 = centre - half, centre + half
         # right: x / -z <= u1; left: x / -z >= u0; top: y / -z <= v1; bottom: y / -z >= v0.
         n = np.array([[1.0, 0.0, u1], [-1.0, 0.0, -u0], [0.0, 1.0, v1], [0.0, -1.0, -v0]])
         return n / np.linalg.norm(n, axis=1, keepdims=True)

@@ -37,7 +37,8 @@ the LWR4+ can follow a given line is its plan's to say (:data:`PLAN_TOLERANCE_M`
 
 PLAN_TOLERANCE_M = 0.005
 """The most a line plan's tip may leave its line [m] before the line counts as out of the
-LWR4+'s reach (the lab's lines plan to within 0.4 mm; an unreachable one by metres)."""
+LWR4+'s reach (the lab's lines plan to within 0.4 mm; at the default height a line 0.25 m off
+the line of sight missed by 32 mm, 0.5 m off by 257 mm)."""
 
 
 @dataclass(frozen=True)
