@@ -3,6 +3,7 @@
 import importlib.metadata as md
 
 import pytest
+from packaging.requirements import Requirement
 
 from perception._open3d import o3d
 
@@ -12,12 +13,31 @@ def test_open3d_imports_with_bundled_libusb():
     assert o3d().__version__.startswith("0.20")
 
 
-def test_dependencies_are_pinned_to_minor_versions():
-    reqs = md.requires("regassist") or []
-    core = [r for r in reqs if "extra ==" not in r]
-    for name in ("mujoco", "dm-control", "mink", "rerun-sdk"):
-        (spec,) = [r for r in core if r.split("~=")[0].split(">")[0].strip() == name]
-        assert "~=" in spec, spec
+PINNED = ("mujoco", "dm-control", "mink", "rerun-sdk", "scipy", "matplotlib")
+
+
+def _core_requirements() -> list[Requirement]:
+    reqs = [Requirement(r) for r in md.requires("regassist") or []]
+    return [r for r in reqs if r.marker is None or "extra" not in str(r.marker)]
+
+
+def _applying(name: str, python_version: str | None = None) -> list[Requirement]:
+    env = {"python_version": python_version} if python_version else None
+    return [r for r in _core_requirements() if r.name == name
+            and (r.marker is None or r.marker.evaluate(env))]
+
+
+@pytest.mark.parametrize("python_version", ["3.10", "3.11", "3.12", "3.13"])
+def test_each_python_gets_one_bounded_pin_per_core_dependency(python_version):
+    for name in PINNED:
+        (req,) = _applying(name, python_version)
+        assert any(s.operator in ("~=", "<", "==") for s in req.specifier), str(req)
+
+
+def test_the_installed_versions_are_the_pinned_ones():
+    for name in PINNED:
+        (req,) = _applying(name)
+        assert req.specifier.contains(md.version(name)), (str(req), md.version(name))
 
 
 def test_console_script_is_installed():
