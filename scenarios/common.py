@@ -31,7 +31,10 @@ def set_up_objects_frozen():
     bindings, Open3D) that is ~150,000, and the collections a 5.6 s lab run triggers took
     0.08 s of its loop (measured with ``gc.callbacks``, docs/performance.md). ``gc.freeze``
     moves them out of the collector's sight; they are handed back on exit, also after an error.
-    Objects someone else froze before stay frozen (``gc`` cannot tell them apart).
+    Objects someone else froze before stay frozen (``gc`` cannot tell them apart), and then
+    nothing is frozen here. Python 3.12 starts with objects of its own frozen (375 tuples in
+    3.12.1; 3.10, 3.11 and 3.13 start with none), so there this is a no-op and the collections
+    stay in the loop.
     """
     if gc.get_freeze_count():  # frozen by the caller: theirs to unfreeze
         yield
