@@ -1,7 +1,13 @@
-# Two commands do all the set-up on a fresh machine with only Python >= 3.10:
+# Two commands do all the set-up on a fresh machine with only Python 3.10-3.12:
 #   make demo   -> .venv, install, run the headless demo scenario, write out/demo.rrd, print summary
 #   make test   -> .venv, install, run the whole test suite (slow integration tests included)
-PYTHON ?= python3
+# Python 3.10-3.12: dm-control depends on labmaze, which publishes no wheels for 3.13 and later
+# (building it needs bazel). Without PYTHON=..., the first of these in that range is used.
+PY_OK    := import sys; sys.exit(not (3, 10) <= sys.version_info[:2] < (3, 13))
+PY_CHECK := import sys; v = sys.version_info[:2]; sys.exit(None if (3, 10) <= v < (3, 13) else "regassist needs Python 3.10-3.12, but %s is %s%s; pass PYTHON=/path/to/python3.12 (or 3.11, 3.10)" % (sys.executable, sys.version.split()[0], " (dm-control needs labmaze, which has no wheels for 3.13 and later)" if v >= (3, 13) else ""))
+ifeq ($(origin PYTHON), undefined)
+PYTHON := $(firstword $(foreach p,python3 python3.12 python3.11 python3.10,$(shell $(p) -c '$(PY_OK)' >/dev/null 2>&1 && echo $(p))) python3)
+endif
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
@@ -11,8 +17,9 @@ export OPENBLAS_NUM_THREADS ?= 1
 .PHONY: install demo test test-fast lint bench clean
 
 $(STAMP): pyproject.toml
-	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 10), "regassist needs Python >= 3.10, found " + sys.version.split()[0]'
+	@$(PYTHON) -c '$(PY_CHECK)'
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	@$(BIN)/python -c '$(PY_CHECK)' || { echo "$(VENV) was made with that Python; remove it (rm -rf $(VENV)) and run make again" >&2; exit 1; }
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	$(BIN)/python -m pip install --quiet -e '.[ray]' || echo "warning: Ray is not available here; the Ray backend test will be skipped"

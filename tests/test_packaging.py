@@ -27,7 +27,7 @@ def _applying(name: str, python_version: str | None = None) -> list[Requirement]
             and (r.marker is None or r.marker.evaluate(env))]
 
 
-@pytest.mark.parametrize("python_version", ["3.10", "3.11", "3.12", "3.13"])
+@pytest.mark.parametrize("python_version", ["3.10", "3.11", "3.12"])
 def test_each_python_gets_one_bounded_pin_per_core_dependency(python_version):
     for name in PINNED:
         (req,) = _applying(name, python_version)
