@@ -31,9 +31,9 @@ MUJOCO_ALLOWED = {
     "controllers/ik_mink.py": "mink solves on a MuJoCo model of the robot itself",
 }
 MUJOCO_MODULES = ("mujoco", "dm_control")
-# Loaded by importing either package would mean a path to the simulator's state.
-FORBIDDEN_LOADED = ("sim.truth", "sim.simulation", "sim.scene", "sim.camera", "sim.depth",
-                    "sim.obstacle", "sim.hands", "scenarios")
+# What importing both packages may load of sim: the allowed modules and the package itself
+# (whose __init__ selects the GL backend through sim.gl).
+LOADABLE_SIM = {"sim", "sim.gl", *ALLOWED_SIM}
 
 
 def imported_modules(source: str, package: str) -> list[tuple[int, str]]:
@@ -50,24 +50,28 @@ def imported_modules(source: str, package: str) -> list[tuple[int, str]]:
                 parts = package.split(".")[: len(package.split(".")) - node.level + 1]
                 base = ".".join([*parts, base] if base else parts)
             found.append((node.lineno, base))
-            found += [(node.lineno, f"{base}.{a.name}") for a in node.names if a.name != "*"]
+            found += [(node.lineno, f"{base}.{a.name}") for a in node.names]
+        elif (isinstance(node, ast.Call) and node.args
+              and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)
+              and getattr(node.func, "attr", getattr(node.func, "id", None))
+              in ("import_module", "__import__")):
+            found.append((node.lineno, node.args[0].value))  # importlib.import_module("...")
     return found
 
 
 def violations(source: str, rel_path: str) -> list[str]:
     """The boundary rules broken by ``source``, the module at ``rel_path`` (e.g.
     ``perception/tracking.py``), one message each."""
-    package = rel_path.split("/")[0]
+    package = ".".join(rel_path.split("/")[:-1])  # the module's package, dotted
     out = []
     for line, mod in imported_modules(source, package):
         top = mod.split(".")[0]
         where = f"{rel_path}:{line}"
         if top == "scenarios":
             out.append(f"{where} imports {mod}: {package} must not depend on scenarios")
-        elif top == "sim" and mod != "sim" and mod not in ALLOWED_SIM:
-            if ".".join(mod.split(".")[:2]) not in ALLOWED_SIM:
-                out.append(f"{where} imports {mod}; of sim, {package} may import only "
-                           f"{', '.join(sorted(ALLOWED_SIM))}")
+        elif top == "sim" and mod != "sim" and ".".join(mod.split(".")[:2]) not in ALLOWED_SIM:
+            out.append(f"{where} imports {mod}; of sim, {package} may import only "
+                       f"{', '.join(sorted(ALLOWED_SIM))}")
         elif top in MUJOCO_MODULES and rel_path not in MUJOCO_ALLOWED:
             out.append(f"{where} imports {mod}: MuJoCo belongs in sim/ (allowed only in "
                        f"{', '.join(sorted(MUJOCO_ALLOWED))})")
@@ -75,7 +79,7 @@ def violations(source: str, rel_path: str) -> list[str]:
 
 
 def _modules() -> list[str]:
-    return sorted(str(p.relative_to(ROOT)) for pkg in PACKAGES for p in (ROOT / pkg).glob("*.py"))
+    return sorted(str(p.relative_to(ROOT)) for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py"))
 
 
 @pytest.mark.parametrize("rel_path", _modules())
@@ -97,6 +101,15 @@ def test_every_module_was_found():
      "perception/x.py:1 imports sim.truth; of sim, perception may import only sim._open3d, "
      "sim.meshes, sim.robots"),
     ("def f():\n    import sim.simulation as s\n",
+     "perception/x.py:2 imports sim.simulation; of sim, perception may import only sim._open3d, "
+     "sim.meshes, sim.robots"),
+    ("import sim.truth as t\n",
+     "perception/x.py:1 imports sim.truth; of sim, perception may import only sim._open3d, "
+     "sim.meshes, sim.robots"),
+    ("from sim import *\n",
+     "perception/x.py:1 imports sim.*; of sim, perception may import only sim._open3d, "
+     "sim.meshes, sim.robots"),
+    ("import importlib\nm = importlib.import_module(\"sim.simulation\")\n",
      "perception/x.py:2 imports sim.simulation; of sim, perception may import only sim._open3d, "
      "sim.meshes, sim.robots"),
     ("from scenarios.lab import PlannerRun\n",
@@ -121,7 +134,8 @@ def test_allowed_imports_pass():
 def test_importing_the_packages_loads_no_simulator_state():
     mods = [p[:-3].replace("/", ".") for p in _modules() if not p.endswith("__init__.py")]
     code = ("import sys\n" + "".join(f"import {m}\n" for m in mods)
-            + f"bad = sorted(m for m in sys.modules if m.startswith({FORBIDDEN_LOADED!r}))\n"
+            + "bad = sorted(m for m in sys.modules if m.split('.')[0] == 'scenarios'\n"
+            f"             or (m.split('.')[0] == 'sim' and m not in {sorted(LOADABLE_SIM)!r}))\n"
             "print(','.join(bad))\n")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                          text=True, check=True)

@@ -16,21 +16,23 @@ def test_open3d_imports_with_bundled_libusb():
 PINNED = ("mujoco", "dm-control", "mink", "rerun-sdk", "scipy", "matplotlib")
 
 
-def _core_requirements() -> list[Requirement]:
-    reqs = [Requirement(r) for r in md.requires("regassist") or []]
-    return [r for r in reqs if r.marker is None or "extra" not in str(r.marker)]
+def _requirements() -> list[Requirement]:
+    return [Requirement(r) for r in md.requires("regassist") or []]
 
 
-def _applying(name: str, python_version: str | None = None) -> list[Requirement]:
-    env = {"python_version": python_version} if python_version else None
-    return [r for r in _core_requirements() if r.name == name
-            and (r.marker is None or r.marker.evaluate(env))]
+def _applying(name: str, python_version: str | None = None, extra: str = "") -> list[Requirement]:
+    """The requirements on ``name`` that apply to this interpreter (or ``python_version``),
+    of the core set or, with ``extra``, of that extra."""
+    env = {"extra": extra, **({"python_version": python_version} if python_version else {})}
+    return [r for r in _requirements() if r.name == name
+            and (r.marker is None or r.marker.evaluate(env))
+            and (bool(extra) == ("extra" in str(r.marker)))]
 
 
 @pytest.mark.parametrize("python_version", ["3.10", "3.11", "3.12"])
 def test_each_python_gets_one_bounded_pin_per_core_dependency(python_version):
-    for name in PINNED:
-        (req,) = _applying(name, python_version)
+    for name, extra in [(n, "") for n in PINNED] + [("ray", "ray")]:
+        (req,) = _applying(name, python_version, extra)
         assert any(s.operator in ("~=", "<", "==") for s in req.specifier), str(req)
 
 
