@@ -3,10 +3,9 @@
 #   make test   -> .venv, install, run the whole test suite (slow integration tests included)
 # Python 3.10-3.12: dm-control depends on labmaze, which publishes no wheels for 3.13 and later
 # (building it needs bazel). Without PYTHON=..., the first of these in that range is used.
-PY_OK    := import sys; sys.exit(not (3, 10) <= sys.version_info[:2] < (3, 13))
 PY_CHECK := import sys; v = sys.version_info[:2]; sys.exit(None if (3, 10) <= v < (3, 13) else "regassist needs Python 3.10-3.12, but %s is %s%s; pass PYTHON=/path/to/python3.12 (or 3.11, 3.10)" % (sys.executable, sys.version.split()[0], " (dm-control needs labmaze, which has no wheels for 3.13 and later)" if v >= (3, 13) else ""))
 ifeq ($(origin PYTHON), undefined)
-PYTHON := $(firstword $(foreach p,python3 python3.12 python3.11 python3.10,$(shell $(p) -c '$(PY_OK)' >/dev/null 2>&1 && echo $(p))) python3)
+PYTHON := $(firstword $(foreach p,python3 python3.12 python3.11 python3.10,$(shell $(p) -c '$(PY_CHECK)' >/dev/null 2>&1 && echo $(p))) python3)
 endif
 VENV   := .venv
 BIN    := $(VENV)/bin

@@ -4,6 +4,7 @@ import importlib.metadata as md
 
 import pytest
 from packaging.requirements import Requirement
+from packaging.specifiers import SpecifierSet
 
 from perception._open3d import o3d
 
@@ -29,7 +30,16 @@ def _applying(name: str, python_version: str | None = None, extra: str = "") -> 
             and (bool(extra) == ("extra" in str(r.marker)))]
 
 
-@pytest.mark.parametrize("python_version", ["3.10", "3.11", "3.12"])
+# The minor versions the package declares (requires-python), of those that exist.
+PYTHONS = [v for v in (f"3.{m}" for m in range(8, 16))
+           if SpecifierSet(md.metadata("regassist")["Requires-Python"]).contains(f"{v}.0")]
+
+
+def test_the_declared_pythons_are_3_10_to_3_12():
+    assert PYTHONS == ["3.10", "3.11", "3.12"]
+
+
+@pytest.mark.parametrize("python_version", PYTHONS)
 def test_each_python_gets_one_bounded_pin_per_core_dependency(python_version):
     for name, extra in [(n, "") for n in PINNED] + [("ray", "ray")]:
         (req,) = _applying(name, python_version, extra)
