@@ -1,10 +1,13 @@
 """What the install must provide on a bare machine."""
 
 import importlib.metadata as md
+import sys
+from pathlib import Path
 
 import pytest
 from packaging.requirements import Requirement
 from packaging.specifiers import SpecifierSet
+from packaging.version import Version
 
 from perception._open3d import o3d
 
@@ -34,22 +37,61 @@ def _applying(name: str, python_version: str | None = None, extra: str = "") -> 
 PYTHONS = [v for v in (f"3.{m}" for m in range(8, 16))
            if SpecifierSet(md.metadata("regassist")["Requires-Python"]).contains(f"{v}.0")]
 
+# Python 3.13 gets dm-control from this file, installed by `make` without dependencies.
+NO_DEPS_FILE = Path(__file__).resolve().parents[1] / "requirements" / "dm-control-no-deps.txt"
+NO_DEPS_FROM = "3.13"
 
-def test_the_declared_pythons_are_3_10_to_3_12():
-    assert PYTHONS == ["3.10", "3.11", "3.12"]
+
+def _no_deps_requirements() -> list[Requirement]:
+    lines = (ln.split("#")[0].strip() for ln in NO_DEPS_FILE.read_text().splitlines())
+    return [Requirement(ln) for ln in lines if ln]
+
+
+def _pins(name: str, python_version: str | None = None, extra: str = "") -> list[Requirement]:
+    """What pins ``name`` for that Python: pyproject.toml, and from 3.13 the no-deps file."""
+    reqs = _applying(name, python_version, extra)
+    v = python_version or ".".join(map(str, sys.version_info[:2]))
+    if not extra and Version(v) >= Version(NO_DEPS_FROM):
+        reqs += [r for r in _no_deps_requirements() if r.name == name]
+    return reqs
+
+
+def test_the_declared_pythons_are_3_10_to_3_13():
+    assert PYTHONS == ["3.10", "3.11", "3.12", "3.13"]
 
 
 @pytest.mark.parametrize("python_version", PYTHONS)
 def test_each_python_gets_one_bounded_pin_per_core_dependency(python_version):
     for name, extra in [(n, "") for n in PINNED] + [("ray", "ray")]:
-        (req,) = _applying(name, python_version, extra)
+        (req,) = _pins(name, python_version, extra)
         assert any(s.operator in ("~=", "<", "==") for s in req.specifier), str(req)
 
 
 def test_the_installed_versions_are_the_pinned_ones():
     for name in PINNED:
-        (req,) = _applying(name)
+        (req,) = _pins(name)
         assert req.specifier.contains(md.version(name)), (str(req), md.version(name))
+
+
+def test_python_3_13_gets_the_same_dm_control_without_labmaze():
+    (pin,) = _no_deps_requirements()
+    (pyproject_pin,) = _applying("dm-control", "3.12")
+    assert (pin.name, pin.specifier) == ("dm-control", pyproject_pin.specifier)
+    assert not _applying("dm-control", NO_DEPS_FROM) and not _applying("labmaze", NO_DEPS_FROM)
+    if not pin.specifier.contains(md.version("dm-control")):
+        pytest.skip(f"this venv has dm-control {md.version('dm-control')}, not {pin}")
+    # Every other requirement of that dm-control applies to 3.13, as dm-control states it
+    # (or, for what regassist pins itself, such as mujoco and numpy, by regassist's pin).
+    env = {"extra": "", "python_version": NO_DEPS_FROM}
+    own = [r for r in _requirements() if r.marker is None or r.marker.evaluate(env)]
+    for theirs in (Requirement(r) for r in md.requires("dm-control")):
+        if (theirs.marker is not None and "extra" in str(theirs.marker)) \
+                or theirs.name == "labmaze":
+            continue
+        ours = [r for r in own if r.name == theirs.name]
+        assert ours, f"{theirs} is not required on Python {NO_DEPS_FROM}"
+        if NO_DEPS_FROM in str(ours[0].marker):  # only there for dm-control: copied as stated
+            assert ours[0].specifier == theirs.specifier, (str(ours[0]), str(theirs))
 
 
 def test_console_script_is_installed():
