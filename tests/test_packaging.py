@@ -75,18 +75,26 @@ def test_the_installed_versions_are_the_pinned_ones():
 
 def test_python_3_13_gets_the_same_dm_control_without_labmaze():
     (pin,) = _no_deps_requirements()
+    (exact,) = pin.specifier  # --no-deps: no resolver picks a release that suits our MuJoCo
+    assert (pin.name, exact.operator) == ("dm-control", "==")
     (pyproject_pin,) = _applying("dm-control", "3.12")
-    assert (pin.name, pin.specifier) == ("dm-control", pyproject_pin.specifier)
+    assert pyproject_pin.specifier.contains(exact.version), (str(pin), str(pyproject_pin))
     assert not _applying("dm-control", NO_DEPS_FROM) and not _applying("labmaze", NO_DEPS_FROM)
-    if not pin.specifier.contains(md.version("dm-control")):
-        pytest.skip(f"this venv has dm-control {md.version('dm-control')}, not {pin}")
-    # Every other requirement of that dm-control applies to 3.13, as dm-control states it
-    # (or, for what regassist pins itself, such as mujoco and numpy, by regassist's pin).
+    installed = md.version("dm-control")
+    if sys.version_info >= (3, 13):  # make installed it from that file, unchecked by pip
+        assert installed == exact.version, (installed, str(pin))
+    # The installed dm-control's requirements but labmaze hold in this venv. For the pinned
+    # release, each applies to 3.13 too (as dm-control states it, or by regassist's own pin, as
+    # for mujoco and numpy).
     env = {"extra": "", "python_version": NO_DEPS_FROM}
     own = [r for r in _requirements() if r.marker is None or r.marker.evaluate(env)]
     for theirs in (Requirement(r) for r in md.requires("dm-control")):
         if (theirs.marker is not None and "extra" in str(theirs.marker)) \
                 or theirs.name == "labmaze":
+            continue
+        assert theirs.specifier.contains(md.version(theirs.name), prereleases=True), \
+            (f"dm-control {installed} requires {theirs}", md.version(theirs.name))
+        if installed != exact.version:
             continue
         ours = [r for r in own if r.name == theirs.name]
         assert ours, f"{theirs} is not required on Python {NO_DEPS_FROM}"
