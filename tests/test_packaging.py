@@ -109,7 +109,6 @@ def test_console_script_is_installed():
 
 def test_open3d_leaves_plotly_and_dash_until_they_are_used():
     import subprocess
-    import sys
 
     code = """
 import sys
