@@ -81,7 +81,8 @@ def test_python_3_13_gets_the_same_dm_control_without_labmaze():
     assert pyproject_pin.specifier.contains(exact.version), (str(pin), str(pyproject_pin))
     assert not _applying("dm-control", NO_DEPS_FROM) and not _applying("labmaze", NO_DEPS_FROM)
     installed = md.version("dm-control")
-    if sys.version_info >= (3, 13):  # make installed it from that file, unchecked by pip
+    if sys.version_info >= (3, 11):  # 3.13: make installed it from that file, unchecked by pip;
+        # 3.11/3.12: pip resolved it, and the file must name the same release
         assert installed == exact.version, (installed, str(pin))
     # The installed dm-control's requirements but labmaze hold in this venv. For the pinned
     # release, each applies to 3.13 too (as dm-control states it, or by regassist's own pin, as
