@@ -2,11 +2,11 @@
 #   make demo   -> .venv, install, run the headless demo scenario, write out/demo.rrd, print summary
 #   make test   -> .venv, install, run the whole test suite (slow integration tests included)
 # Python 3.10-3.13: open3d 0.20 publishes no wheels for 3.14 and later. On 3.13 dm-control is
-# installed without its labmaze dependency, which has no 3.13 wheels (see pyproject.toml).
+# installed without its labmaze dependency, which has no 3.13 wheels: the no-deps file's marker
+# selects it there, and pip skips it elsewhere (see pyproject.toml).
 # Without PYTHON=..., the first of these in that range is used: python3, then the versions
 # whose whole dependency set pip resolves (3.12, 3.11), then 3.13 and 3.10.
 PY_CHECK := import sys; v = sys.version_info[:2]; sys.exit(None if (3, 10) <= v < (3, 14) else "regassist needs Python 3.10-3.13, but %s is %s%s; pass PYTHON=/path/to/python3.12 (or 3.10, 3.11, 3.13)" % (sys.executable, sys.version.split()[0], " (open3d has no wheels for 3.14 and later)" if v >= (3, 14) else ""))
-PY_313 := import sys; sys.exit(sys.version_info[:2] < (3, 13))
 ifeq ($(origin PYTHON), undefined)
 PYTHON := $(firstword $(foreach p,python3 python3.12 python3.11 python3.13 python3.10,$(shell $(p) -c '$(PY_CHECK)' >/dev/null 2>&1 && echo $(p))) python3)
 endif
@@ -26,9 +26,7 @@ $(STAMP): pyproject.toml requirements/dm-control-no-deps.txt
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	$(BIN)/python -m pip install --quiet -e '.[ray]' || echo "warning: Ray is not available here; the Ray backend test will be skipped"
-	@if $(BIN)/python -c '$(PY_313)'; then \
-	  echo "Python 3.13: dm-control without labmaze (no 3.13 wheels; unused by dm_control.mjcf)"; \
-	  $(BIN)/python -m pip install --quiet --no-deps -r requirements/dm-control-no-deps.txt; fi
+	$(BIN)/python -m pip install --quiet --no-deps -r requirements/dm-control-no-deps.txt
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -7,7 +7,6 @@ from pathlib import Path
 import pytest
 from packaging.requirements import Requirement
 from packaging.specifiers import SpecifierSet
-from packaging.version import Version
 
 from perception._open3d import o3d
 
@@ -37,9 +36,8 @@ def _applying(name: str, python_version: str | None = None, extra: str = "") -> 
 PYTHONS = [v for v in (f"3.{m}" for m in range(8, 16))
            if SpecifierSet(md.metadata("regassist")["Requires-Python"]).contains(f"{v}.0")]
 
-# Python 3.13 gets dm-control from this file, installed by `make` without dependencies.
+# `make` installs this file without dependencies; its markers say for which Pythons (3.13).
 NO_DEPS_FILE = Path(__file__).resolve().parents[1] / "requirements" / "dm-control-no-deps.txt"
-NO_DEPS_FROM = "3.13"
 
 
 def _no_deps_requirements() -> list[Requirement]:
@@ -47,12 +45,22 @@ def _no_deps_requirements() -> list[Requirement]:
     return [Requirement(ln) for ln in lines if ln]
 
 
+def _no_deps_applying(python_version: str | None = None) -> list[Requirement]:
+    """The no-deps file's requirements that apply to this interpreter (or ``python_version``)."""
+    env = {"python_version": python_version} if python_version else None
+    return [r for r in _no_deps_requirements() if r.marker is None or r.marker.evaluate(env)]
+
+
+# The first declared Python that takes dm-control from that file.
+NO_DEPS_FROM = next(v for v in PYTHONS if _no_deps_applying(v))
+
+
 def _pins(name: str, python_version: str | None = None, extra: str = "") -> list[Requirement]:
-    """What pins ``name`` for that Python: pyproject.toml, and from 3.13 the no-deps file."""
+    """What pins ``name`` for that Python (None: this one): pyproject.toml and the no-deps
+    file."""
     reqs = _applying(name, python_version, extra)
-    v = python_version or ".".join(map(str, sys.version_info[:2]))
-    if not extra and Version(v) >= Version(NO_DEPS_FROM):
-        reqs += [r for r in _no_deps_requirements() if r.name == name]
+    if not extra:
+        reqs += [r for r in _no_deps_applying(python_version) if r.name == name]
     return reqs
 
 
@@ -81,8 +89,8 @@ def test_python_3_13_gets_the_same_dm_control_without_labmaze():
     assert pyproject_pin.specifier.contains(exact.version), (str(pin), str(pyproject_pin))
     assert not _applying("dm-control", NO_DEPS_FROM) and not _applying("labmaze", NO_DEPS_FROM)
     installed = md.version("dm-control")
-    if sys.version_info >= (3, 11):  # 3.13: make installed it from that file, unchecked by pip;
-        # 3.11/3.12: pip resolved it, and the file must name the same release
+    (mine,) = _pins("dm-control")  # this Python's pin: from that file, or the one pip resolved
+    if mine.specifier.contains(exact.version):  # (3.11/3.12: the file must name that release)
         assert installed == exact.version, (installed, str(pin))
     # The installed dm-control's requirements but labmaze hold in this venv. For the pinned
     # release, each applies to 3.13 too (as dm-control states it, or by regassist's own pin, as
